@@ -1,0 +1,47 @@
+# fpm-petsc: `make demo` and `make test` do everything on a fresh Debian 12 machine.
+# `make install` installs what is missing (Debian packages, .venv, the package) and nothing else.
+
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+PETSC_DIR ?= /usr/lib/petscdir/petsc3.18/x86_64-linux-gnu-real
+export PETSC_DIR
+export OMPI_ALLOW_RUN_AS_ROOT := 1
+export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
+export OMPI_MCA_rmaps_base_oversubscribe := 1
+MPIRUN := mpirun -n 2 --oversubscribe
+DEBS := python3-petsc4py python3-mpi4py openmpi-bin python3-h5py-mpi python3-meshio \
+        python3-numpy python3-scipy python3-matplotlib python3-pytest cython3 python3-venv \
+        python3-setuptools python3-pip python3-dev gcc
+STAMP := $(VENV)/.installed
+SOURCES := setup.py $(wildcard src/*.c src/*.h src/*.pyx)
+
+.PHONY: install demo test bench clean
+
+install: $(STAMP)
+
+$(VENV)/.debs:
+	@missing=$$(for p in $(DEBS); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages: $$missing"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+	fi
+	@[ -x $(PY) ] || /usr/bin/python3 -m venv --system-site-packages $(VENV)
+	@touch $@
+
+$(STAMP): $(VENV)/.debs $(SOURCES)
+	$(PY) -m pip install --quiet --no-build-isolation --no-deps --no-index -e .
+	@touch $@
+
+demo: install
+	$(MPIRUN) $(VENV)/bin/python scripts/demo_poisson.py --output out/demo
+
+test: install
+	$(PY) -m pytest -q tests
+	timeout 900 $(MPIRUN) $(VENV)/bin/python -m pytest -q -p no:cacheprovider tests
+
+bench: install
+	$(PY) scripts/bench_pressure.py --output out/bench
+
+clean:
+	rm -rf build out $(VENV) fpm_petsc/kernels/_compiled*.so src/_compiled.c *.egg-info

@@ -1,0 +1,102 @@
+"""NumPy reference implementations of the compiled kernels (same signatures and results).
+
+Written for clarity, not speed: the tests compare the compiled kernels against them, and the
+stencil benchmark measures how much faster the compiled ones are.
+"""
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def _csr_from_lists(rows):
+    ptr = np.zeros(len(rows) + 1, dtype=np.int64)
+    ptr[1:] = np.cumsum([len(r) for r in rows])
+    idx = np.concatenate([np.asarray(r, dtype=np.int64) for r in rows]) if rows else np.zeros(0, np.int64)
+    return ptr, idx.astype(np.int64)
+
+
+def neighbours(points, n_query, radius):
+    """CSR (ptr, idx) of the neighbours within radius of points[:n_query], self excluded."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0 or n_query == 0:
+        return np.zeros(n_query + 1, np.int64), np.zeros(0, np.int64)
+    rows = cKDTree(points).query_ball_point(points[:n_query], radius)
+    return _csr_from_lists([[j for j in r if j != i] for i, r in enumerate(rows)])
+
+
+def neighbours_of(points, query, radius):
+    """CSR (ptr, idx) of the points within radius of each query point."""
+    points = np.asarray(points, dtype=np.float64)
+    query = np.asarray(query, dtype=np.float64)
+    if len(points) == 0 or len(query) == 0:
+        return np.zeros(len(query) + 1, np.int64), np.zeros(0, np.int64)
+    return _csr_from_lists(list(cKDTree(points).query_ball_point(query, radius)))
+
+
+def monomials(d):
+    """Taylor monomials of the scaled offsets d (k, dim): 2D dx, dy, dx^2/2, dx dy, dy^2/2."""
+    if d.shape[1] == 2:
+        dx, dy = d[:, 0], d[:, 1]
+        return np.stack([dx, dy, dx * dx / 2, dx * dy, dy * dy / 2], axis=1)
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    return np.stack([dx, dy, dz, dx * dx / 2, dx * dy, dx * dz, dy * dy / 2, dy * dz,
+                     dz * dz / 2], axis=1)
+
+
+def _pinv_sym(a, rel):
+    ev, v = np.linalg.eigh(a)
+    keep = ev > rel * ev.max() if ev.size else ev
+    inv = (v[:, keep] / ev[keep]) @ v[:, keep].T
+    return inv, ev.min()
+
+
+def _offsets(points, i, nbrs, h, alpha):
+    d = (points[nbrs] - points[i]) / h
+    return d, np.exp(-alpha * np.einsum("ij,ij->i", d, d))
+
+
+def wls_derivatives(points, ptr, idx, n_rows, h, alpha, eig_floor):
+    """(coef, min_eig): coef[k] = (w_j / sum w) A^{-1} m_j with A the normalised moment matrix."""
+    points = np.asarray(points, dtype=np.float64)
+    nm = 5 if points.shape[1] == 2 else 9
+    coef = np.zeros((len(idx), nm))
+    min_eig = np.zeros(n_rows)
+    for i in range(n_rows):
+        rows = slice(ptr[i], ptr[i + 1])
+        if ptr[i + 1] == ptr[i]:
+            continue
+        d, w = _offsets(points, i, idx[rows], h, alpha)
+        m = monomials(d)
+        w = w / w.sum()
+        inv, min_eig[i] = _pinv_sym((m * w[:, None]).T @ m, 1e-14)
+        if min_eig[i] > eig_floor:
+            coef[rows] = w[:, None] * (m @ inv)
+    return coef, min_eig
+
+
+def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind):
+    """(coef, c_lap, c_neu): the fitted centre value p_i = sum coef p_j + c_lap h^2 f + c_neu h g
+    from the neighbours' Taylor rows and the Laplacian (and, on kind 1, Neumann) constraint rows."""
+    points = np.asarray(points, dtype=np.float64)
+    dim = points.shape[1]
+    nu = 6 if dim == 2 else 10
+    coef = np.zeros(len(idx))
+    c_lap = np.zeros(n_rows)
+    c_neu = np.zeros(n_rows)
+    lap = np.zeros(nu)
+    lap[[3, 5] if dim == 2 else [4, 7, 9]] = 1.0
+    normal = np.asarray(normal, dtype=np.float64).reshape(n_rows, dim)
+    for i in range(n_rows):
+        if row_kind[i] == 2:
+            continue
+        rows = slice(ptr[i], ptr[i + 1])
+        d, w = _offsets(points, i, idx[rows], h, alpha)
+        m = np.hstack([np.ones((len(d), 1)), monomials(d)])
+        neu = np.zeros(nu)
+        if row_kind[i] == 1:
+            neu[1:1 + dim] = normal[i]
+        a = (m * w[:, None]).T @ m + np.outer(lap, lap) + np.outer(neu, neu)
+        inv, _ = _pinv_sym(a, 1e-13)
+        coef[rows] = w * (m @ inv[0])
+        c_lap[i] = inv[0] @ lap
+        c_neu[i] = inv[0] @ neu
+    return coef, c_lap, c_neu

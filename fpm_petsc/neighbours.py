@@ -1,0 +1,35 @@
+"""Neighbour lists of the owned particles over owned + ghost particles."""
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kernels import get as kernels
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """CSR lists: the neighbours of owned particle i are local particles idx[ptr[i]:ptr[i+1]]
+    (local = owned followed by ghosts), all within the radius, i itself excluded."""
+
+    ptr: np.ndarray
+    idx: np.ndarray
+    radius: float
+
+    @property
+    def n_rows(self):
+        return len(self.ptr) - 1
+
+    def counts(self):
+        """Number of neighbours of each owned particle."""
+        return np.diff(self.ptr)
+
+    def rows(self):
+        """The owned particle (row) of every entry of idx."""
+        return np.repeat(np.arange(self.n_rows), self.counts())
+
+
+def find_neighbours(x_local, n_owned, radius, backend="compiled"):
+    """Neighbours within `radius` of the first n_owned of the local positions x_local (local)."""
+    x_local = np.ascontiguousarray(x_local, dtype=np.float64)
+    ptr, idx = kernels(backend).neighbours(x_local, int(n_owned), float(radius))
+    return Neighbours(ptr=ptr, idx=idx, radius=float(radius))

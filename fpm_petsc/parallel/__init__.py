@@ -1,0 +1,10 @@
+"""Everything that talks MPI: spatial decomposition, migration, ghosts, reductions.
+
+The numerical core sees only owned + ghost arrays; it never calls MPI itself.
+"""
+from .decomposition import RCB, migrate, needs_rebalance
+from .halo import Halo
+from .reductions import global_max, global_min, global_sum, owned_offset
+
+__all__ = ["RCB", "Halo", "migrate", "needs_rebalance", "global_max", "global_min",
+           "global_sum", "owned_offset"]

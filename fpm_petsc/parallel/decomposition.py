@@ -1,0 +1,198 @@
+"""Spatial decomposition by recursive coordinate bisection (RCB), and particle migration.
+
+Space is cut into one box per rank: each cut splits a node's ranks in two and its particles in
+the same proportion, across the longest side of the node's particle bounding box. Only counts
+and bounding boxes are reduced; no rank sees another rank's particles.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+
+from .reductions import allreduce_array
+
+_BISECTION_STEPS = 60
+
+
+@dataclass(frozen=True)
+class RCB:
+    """A binary tree of axis-aligned cuts whose leaves are ranks.
+
+    Node k splits ranks [lo[k], hi[k]) at x[axis[k]] = cut[k]: points below the cut go to the
+    child left[k], the others to right[k]; a leaf (left[k] < 0) is rank lo[k].
+    """
+
+    dim: int
+    lo: np.ndarray
+    hi: np.ndarray
+    axis: np.ndarray
+    cut: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+
+    @classmethod
+    def build(cls, comm, x):
+        """Balance the owned positions x (n, dim) of all ranks over comm.size boxes (collective)."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1, _dim_of(comm, x))
+        dim = x.shape[1]
+        nodes = [[0, comm.size, 0, 0.0, -1, -1]]  # lo, hi, axis, cut, left, right
+        level = [0]  # the nodes being split now
+        node_of = np.zeros(len(x), dtype=np.int64)  # position in `level` of each particle's node
+        while level:
+            splits = [k for k in level if nodes[k][1] - nodes[k][0] > 1]
+            if not splits:
+                break
+            slot = {k: s for s, k in enumerate(level)}
+            active = np.array([slot[k] for k in splits])
+            counts, box_lo, box_hi = _node_stats(comm, x, node_of, len(level))
+            axis = np.argmax(box_hi[active] - box_lo[active], axis=1)
+            n_left = np.array([(nodes[k][1] - nodes[k][0]) // 2 for k in splits])
+            n_ranks = np.array([nodes[k][1] - nodes[k][0] for k in splits])
+            target = counts[active] * n_left / n_ranks
+            cut = _bisect_cuts(comm, x, node_of, active, axis, target,
+                               box_lo[active, axis], box_hi[active, axis], len(level))
+            next_level, child_of = [], {}
+            for s, k in enumerate(splits):
+                lo, hi = nodes[k][0], nodes[k][1]
+                mid = lo + n_left[s]
+                nodes[k][2:] = [int(axis[s]), float(cut[s]), len(nodes), len(nodes) + 1]
+                nodes.append([lo, mid, 0, 0.0, -1, -1])
+                nodes.append([mid, hi, 0, 0.0, -1, -1])
+                child_of[slot[k]] = (len(nodes) - 2, len(nodes) - 1, int(axis[s]), float(cut[s]))
+                next_level += [len(nodes) - 2, len(nodes) - 1]
+            new_slot = {k: s for s, k in enumerate(next_level)}
+            new_node_of = np.full(len(x), -1, dtype=np.int64)
+            for s, (left, right, ax, c) in child_of.items():
+                mine = node_of == s
+                below = x[:, ax] < c
+                new_node_of[mine & below] = new_slot[left]
+                new_node_of[mine & ~below] = new_slot[right]
+            node_of, level = new_node_of, next_level
+        table = np.array(nodes, dtype=object)
+        return cls(dim=dim,
+                   lo=table[:, 0].astype(np.int64), hi=table[:, 1].astype(np.int64),
+                   axis=table[:, 2].astype(np.int64), cut=table[:, 3].astype(np.float64),
+                   left=table[:, 4].astype(np.int64), right=table[:, 5].astype(np.int64))
+
+    @property
+    def size(self):
+        return int(self.hi[0] - self.lo[0])
+
+    def owner(self, x):
+        """The rank whose box holds each position x (n, dim) (local)."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1, self.dim)
+        node = np.zeros(len(x), dtype=np.int64)
+        while True:
+            inner = self.left[node] >= 0
+            if not inner.any():
+                return self.lo[node]
+            k = node[inner]
+            below = x[inner, self.axis[k]] < self.cut[k]
+            node[inner] = np.where(below, self.left[k], self.right[k])
+
+    def boxes(self):
+        """(size, 2, dim) array of each rank's box [lower, upper]; outer faces are infinite."""
+        out = np.empty((self.size, 2, self.dim))
+        stack = [(0, np.full(self.dim, -np.inf), np.full(self.dim, np.inf))]
+        while stack:
+            k, lo, hi = stack.pop()
+            if self.left[k] < 0:
+                out[self.lo[k]] = lo, hi
+                continue
+            a, c = self.axis[k], self.cut[k]
+            left_hi, right_lo = hi.copy(), lo.copy()
+            left_hi[a], right_lo[a] = c, c
+            stack += [(self.left[k], lo, left_hi), (self.right[k], right_lo, hi)]
+        return out
+
+    def neighbour_ranks(self, rank, h):
+        """Ranks other than `rank` whose boxes come within distance h of its box."""
+        boxes = self.boxes()
+        gap = np.maximum(0.0, np.maximum(boxes[:, 0] - boxes[rank, 1], boxes[rank, 0] - boxes[:, 1]))
+        near = np.sqrt((gap ** 2).sum(axis=1)) <= h
+        near[rank] = False
+        return np.flatnonzero(near)
+
+
+def _dim_of(comm, x):
+    x = np.asarray(x)
+    local = x.shape[1] if x.ndim == 2 else 0
+    return comm.allreduce(local, op=MPI.MAX)
+
+
+def _node_stats(comm, x, node_of, n_nodes):
+    """Per node: particle count and bounding box over all ranks (collective)."""
+    dim = x.shape[1]
+    counts = np.bincount(node_of, minlength=n_nodes).astype(np.float64)
+    lo = np.full((n_nodes, dim), np.inf)
+    hi = np.full((n_nodes, dim), -np.inf)
+    if len(x):
+        order = np.argsort(node_of, kind="stable")
+        groups, starts = np.unique(node_of[order], return_index=True)
+        lo[groups] = np.minimum.reduceat(x[order], starts, axis=0)
+        hi[groups] = np.maximum.reduceat(x[order], starts, axis=0)
+    counts = allreduce_array(comm, counts, MPI.SUM)
+    lo = allreduce_array(comm, lo, MPI.MIN)
+    hi = allreduce_array(comm, hi, MPI.MAX)
+    empty = counts == 0
+    lo[empty], hi[empty] = 0.0, 0.0
+    return counts, lo, hi
+
+
+def _bisect_cuts(comm, x, node_of, active, axis, target, lo, hi, n_nodes):
+    """Cuts c with count(x[axis] < c) closest to target in each active node (collective)."""
+    lo, hi = lo.copy(), hi.copy()
+    hi = hi + 1e-12 * np.maximum(1.0, np.abs(hi))  # so that the cut can pass the last particle
+    axis_of = np.zeros(n_nodes, dtype=np.int64)
+    axis_of[active] = axis
+    in_active = np.isin(node_of, active)
+    rows = np.flatnonzero(in_active)
+    coord = x[rows, axis_of[node_of[rows]]] if len(rows) else np.zeros(0)
+    slot = np.full(n_nodes, -1)
+    slot[active] = np.arange(len(active))
+    owner = slot[node_of[rows]]
+    for _ in range(_BISECTION_STEPS):
+        mid = 0.5 * (lo + hi)
+        below = coord < mid[owner]
+        count = np.bincount(owner[below], minlength=len(active)).astype(np.float64)
+        count = allreduce_array(comm, count, MPI.SUM)
+        too_few = count < target
+        lo = np.where(too_few, mid, lo)
+        hi = np.where(too_few, hi, mid)
+    return hi
+
+
+def needs_rebalance(comm, n_owned, tolerance=0.1):
+    """True on all ranks when the largest load exceeds the mean by more than `tolerance`."""
+    loads = comm.allgather(int(n_owned))
+    mean = sum(loads) / len(loads)
+    return mean > 0 and max(loads) > (1.0 + tolerance) * mean
+
+
+def migrate(comm, destination, arrays):
+    """Send each particle to its destination rank (collective).
+
+    arrays: dict name -> per-particle array (first axis = particles), all of the same length as
+    `destination`. Returns the same dict for the particles this rank now owns, ordered by source
+    rank and, within a source, by their order there.
+    """
+    destination = np.asarray(destination, dtype=np.int64)
+    order = np.argsort(destination, kind="stable")
+    send_counts = np.bincount(destination, minlength=comm.size).astype(np.int64)
+    recv_counts = np.array(comm.alltoall(send_counts.tolist()), dtype=np.int64)
+    n_recv = int(recv_counts.sum())
+    out = {}
+    for name, values in arrays.items():
+        values = np.ascontiguousarray(np.asarray(values)[order])
+        row_bytes = values.dtype.itemsize * int(np.prod(values.shape[1:], dtype=np.int64))
+        received = np.empty((n_recv,) + values.shape[1:], dtype=values.dtype)
+        send = (send_counts * row_bytes, _displacements(send_counts) * row_bytes)
+        recv = (recv_counts * row_bytes, _displacements(recv_counts) * row_bytes)
+        comm.Alltoallv([values.view(np.uint8).reshape(-1), send, MPI.BYTE],
+                       [received.view(np.uint8).reshape(-1), recv, MPI.BYTE])
+        out[name] = received
+    return out
+
+
+def _displacements(counts):
+    return np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)

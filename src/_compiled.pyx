@@ -1,0 +1,146 @@
+# cython: language_level=3, boundscheck=False, wraparound=False
+"""Python border of the C kernels in fpm_kernels.c: checks shapes, owns memory, turns error
+codes into exceptions. Each function has a NumPy twin in fpm_petsc/kernels/reference.py."""
+import numpy as np
+cimport numpy as cnp
+from libc.stdint cimport int64_t, int8_t
+from libc.string cimport memcpy
+
+cnp.import_array()
+
+cdef extern from "fpm_kernels.h":
+    int fpm_neighbours(int dim, int64_t n_points, const double *points, int64_t n_query,
+                       double radius, int64_t *ptr, int64_t **idx) nogil
+    int fpm_neighbours_of(int dim, int64_t n_points, const double *points, int64_t n_query,
+                          const double *query, double radius, int64_t *ptr, int64_t **idx) nogil
+    void fpm_free(void *p) nogil
+    int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                            const int64_t *idx, double h, double alpha, double eig_floor,
+                            double *coef, double *min_eig) nogil
+    int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                        const int64_t *idx, double h, double alpha, const double *normal,
+                        const int8_t *row_kind, double *coef, double *c_lap, double *c_neu) nogil
+
+
+def _check(int err):
+    if err == -1:
+        raise ValueError("fpm kernels support dimension 2 or 3 only")
+    if err == -2:
+        raise MemoryError("fpm kernels ran out of memory")
+    if err != 0:
+        raise RuntimeError(f"fpm kernel failed with code {err}")
+
+
+def _points(x):
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if x.ndim != 2:
+        raise ValueError("points must be an (n, dim) array")
+    return x
+
+
+cdef _take_rows(int64_t n_query, int64_t[::1] ptr, int64_t *raw):
+    cdef int64_t nnz = ptr[n_query]
+    idx = np.empty(nnz, dtype=np.int64)
+    cdef int64_t[::1] view = idx
+    if nnz > 0:
+        memcpy(&view[0], raw, nnz * sizeof(int64_t))
+    fpm_free(raw)
+    return idx
+
+
+def neighbours(points, Py_ssize_t n_query, double radius):
+    """CSR (ptr, idx) of the neighbours within radius of points[:n_query] among all points,
+    a point not being its own neighbour."""
+    cdef double[:, ::1] x = _points(points)
+    if n_query < 0 or n_query > x.shape[0]:
+        raise ValueError("n_query must lie in [0, len(points)]")
+    ptr = np.zeros(n_query + 1, dtype=np.int64)
+    cdef int64_t[::1] p = ptr
+    cdef int64_t *raw = NULL
+    cdef int err
+    cdef double *xp = &x[0, 0] if x.shape[0] > 0 else NULL
+    with nogil:
+        err = fpm_neighbours(<int>x.shape[1], x.shape[0], xp, n_query, radius, &p[0], &raw)
+    _check(err)
+    return ptr, _take_rows(n_query, p, raw)
+
+
+def neighbours_of(points, query, double radius):
+    """CSR (ptr, idx) of the points within radius of each query point."""
+    cdef double[:, ::1] x = _points(points)
+    cdef double[:, ::1] q = _points(query)
+    if q.shape[1] != x.shape[1]:
+        raise ValueError("points and query differ in dimension")
+    ptr = np.zeros(q.shape[0] + 1, dtype=np.int64)
+    cdef int64_t[::1] p = ptr
+    cdef int64_t *raw = NULL
+    cdef int err
+    cdef double *xp = &x[0, 0] if x.shape[0] > 0 else NULL
+    cdef double *qp = &q[0, 0] if q.shape[0] > 0 else NULL
+    with nogil:
+        err = fpm_neighbours_of(<int>x.shape[1], x.shape[0], xp, q.shape[0], qp, radius,
+                                &p[0], &raw)
+    _check(err)
+    return ptr, _take_rows(q.shape[0], p, raw)
+
+
+def _csr(ptr, idx, Py_ssize_t n_rows, Py_ssize_t n_points):
+    ptr = np.ascontiguousarray(ptr, dtype=np.int64)
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    if ptr.shape[0] != n_rows + 1 or idx.shape[0] != ptr[n_rows]:
+        raise ValueError("neighbour lists do not match the number of rows")
+    if idx.shape[0] and (idx.min() < 0 or idx.max() >= n_points):
+        raise ValueError("neighbour index out of range")
+    return ptr, idx
+
+
+def wls_derivatives(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha,
+                    double eig_floor):
+    """(coef, min_eig): WLS derivative coefficients per neighbour entry, (nnz, n_monomials),
+    and the smallest eigenvalue of each row's normalised moment matrix."""
+    cdef double[:, ::1] x = _points(points)
+    ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
+    cdef int dim = <int>x.shape[1]
+    nm = 5 if dim == 2 else 9
+    coef = np.zeros((idx.shape[0], nm), dtype=np.float64)
+    min_eig = np.zeros(n_rows, dtype=np.float64)
+    if idx.shape[0] == 0:
+        return coef, min_eig
+    cdef int64_t[::1] p = ptr
+    cdef int64_t[::1] j = idx
+    cdef double[:, ::1] c = coef
+    cdef double[::1] e = min_eig
+    cdef int err
+    with nogil:
+        err = fpm_wls_derivatives(dim, n_rows, &x[0, 0], &p[0], &j[0], h, alpha, eig_floor,
+                                  &c[0, 0], &e[0])
+    _check(err)
+    return coef, min_eig
+
+
+def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, normal, row_kind):
+    """(coef, c_lap, c_neu): the WLS Poisson rows, p_i = sum coef p_j + c_lap h^2 f
+    + c_neu h g."""
+    cdef double[:, ::1] x = _points(points)
+    ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
+    cdef int dim = <int>x.shape[1]
+    normal_a = np.ascontiguousarray(normal, dtype=np.float64).reshape(n_rows, dim)
+    kind_a = np.ascontiguousarray(row_kind, dtype=np.int8).reshape(n_rows)
+    coef = np.zeros(idx.shape[0], dtype=np.float64)
+    c_lap = np.zeros(n_rows, dtype=np.float64)
+    c_neu = np.zeros(n_rows, dtype=np.float64)
+    if idx.shape[0] == 0:
+        return coef, c_lap, c_neu
+    cdef int64_t[::1] p = ptr
+    cdef int64_t[::1] j = idx
+    cdef double[:, ::1] nrm = normal_a
+    cdef int8_t[::1] kind = kind_a
+    cdef double[::1] c = coef
+    cdef double[::1] cl = c_lap
+    cdef double[::1] cn = c_neu
+    cdef int err
+    with nogil:
+        err = fpm_wls_poisson(dim, n_rows, &x[0, 0], &p[0], &j[0], h, alpha, &nrm[0, 0],
+                              &kind[0], &c[0], &cl[0], &cn[0])
+    _check(err)
+    return coef, c_lap, c_neu

@@ -1,0 +1,357 @@
+/* Compiled kernels of fpm-petsc; see fpm_kernels.h for what each computes. */
+#include "fpm_kernels.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+void fpm_free(void *p) { free(p); }
+
+/* ---------------------------------------------------------------- cell list */
+
+typedef struct {
+    int dim;
+    double lo[3], cell;
+    int64_t ncell[3];
+    int64_t *start; /* start[c] .. start[c+1]: points of cell c in `order` */
+    int64_t *order;
+} CellList;
+
+static int64_t cell_coord(const CellList *g, int a, double x) {
+    int64_t c = (int64_t)floor((x - g->lo[a]) / g->cell);
+    if (c < 0) return 0;
+    if (c >= g->ncell[a]) return g->ncell[a] - 1;
+    return c;
+}
+
+static int64_t cell_of(const CellList *g, const double *p) {
+    int64_t c = 0;
+    for (int a = g->dim - 1; a >= 0; --a) c = c * g->ncell[a] + cell_coord(g, a, p[a]);
+    return c;
+}
+
+static int cells_build(CellList *g, int dim, int64_t n, const double *pts, double radius) {
+    double hi[3];
+    g->dim = dim;
+    for (int a = 0; a < dim; ++a) { g->lo[a] = 0.0; hi[a] = 0.0; }
+    for (int64_t i = 0; i < n; ++i)
+        for (int a = 0; a < dim; ++a) {
+            double v = pts[i * dim + a];
+            if (i == 0 || v < g->lo[a]) g->lo[a] = v;
+            if (i == 0 || v > hi[a]) hi[a] = v;
+        }
+    /* Cells of at least `radius`; coarser where a sparse cloud would need too many cells. */
+    g->cell = radius > 0 ? radius : 1.0;
+    for (;;) {
+        double total = 1.0;
+        for (int a = 0; a < dim; ++a) {
+            g->ncell[a] = (int64_t)floor((hi[a] - g->lo[a]) / g->cell) + 1;
+            total *= (double)g->ncell[a];
+        }
+        if (total <= 4.0 * (double)n + 1024.0) break;
+        g->cell *= 2.0;
+    }
+    int64_t ncells = 1;
+    for (int a = 0; a < dim; ++a) ncells *= g->ncell[a];
+    g->start = calloc((size_t)ncells + 1, sizeof(int64_t));
+    g->order = malloc((size_t)(n > 0 ? n : 1) * sizeof(int64_t));
+    int64_t *cellid = malloc((size_t)(n > 0 ? n : 1) * sizeof(int64_t));
+    if (!g->start || !g->order || !cellid) {
+        free(g->start); free(g->order); free(cellid);
+        return FPM_ERR_NOMEM;
+    }
+    for (int64_t i = 0; i < n; ++i) {
+        cellid[i] = cell_of(g, pts + i * dim);
+        g->start[cellid[i] + 1]++;
+    }
+    for (int64_t c = 0; c < ncells; ++c) g->start[c + 1] += g->start[c];
+    int64_t *fill = malloc((size_t)ncells * sizeof(int64_t));
+    if (!fill) { free(g->start); free(g->order); free(cellid); return FPM_ERR_NOMEM; }
+    memcpy(fill, g->start, (size_t)ncells * sizeof(int64_t));
+    for (int64_t i = 0; i < n; ++i) g->order[fill[cellid[i]]++] = i;
+    free(fill);
+    free(cellid);
+    return FPM_OK;
+}
+
+static void cells_free(CellList *g) { free(g->start); free(g->order); }
+
+/* Appends to *idx (capacity *cap, length *len) the points within radius of q, except `self`. */
+static int scan_cells(const CellList *g, const double *pts, const double *q, double radius,
+                      int64_t self, int64_t **idx, int64_t *len, int64_t *cap) {
+    int dim = g->dim;
+    int64_t c0[3] = {0, 0, 0}, c1[3] = {0, 0, 0};
+    for (int a = 0; a < dim; ++a) {
+        c0[a] = cell_coord(g, a, q[a] - radius);
+        c1[a] = cell_coord(g, a, q[a] + radius);
+    }
+    double r2 = radius * radius;
+    for (int64_t cz = c0[2]; cz <= c1[2]; ++cz)
+        for (int64_t cy = c0[1]; cy <= c1[1]; ++cy)
+            for (int64_t cx = c0[0]; cx <= c1[0]; ++cx) {
+                int64_t c = cx + g->ncell[0] * (cy + (dim > 1 ? g->ncell[1] : 1) * cz);
+                for (int64_t s = g->start[c]; s < g->start[c + 1]; ++s) {
+                    int64_t j = g->order[s];
+                    if (j == self) continue;
+                    double d2 = 0.0;
+                    for (int a = 0; a < dim; ++a) {
+                        double d = pts[j * dim + a] - q[a];
+                        d2 += d * d;
+                    }
+                    if (d2 > r2) continue;
+                    if (*len == *cap) {
+                        int64_t ncap = 2 * *cap + 64;
+                        int64_t *grown = realloc(*idx, (size_t)ncap * sizeof(int64_t));
+                        if (!grown) return FPM_ERR_NOMEM;
+                        *idx = grown;
+                        *cap = ncap;
+                    }
+                    (*idx)[(*len)++] = j;
+                }
+            }
+    return FPM_OK;
+}
+
+static int neighbours_impl(int dim, int64_t n_points, const double *points, int64_t n_query,
+                           const double *query, int exclude_self, double radius, int64_t *ptr,
+                           int64_t **idx) {
+    if (dim < 1 || dim > 3) return FPM_ERR_DIM;
+    CellList g;
+    int err = cells_build(&g, dim, n_points, points, radius);
+    if (err) return err;
+    int64_t len = 0, cap = 32 * (n_query > 0 ? n_query : 1);
+    *idx = malloc((size_t)cap * sizeof(int64_t));
+    if (!*idx) { cells_free(&g); return FPM_ERR_NOMEM; }
+    ptr[0] = 0;
+    for (int64_t i = 0; i < n_query; ++i) {
+        if (n_points > 0) {
+            err = scan_cells(&g, points, query + i * dim, radius, exclude_self ? i : -1, idx,
+                             &len, &cap);
+            if (err) { free(*idx); *idx = NULL; cells_free(&g); return err; }
+        }
+        ptr[i + 1] = len;
+    }
+    cells_free(&g);
+    return FPM_OK;
+}
+
+int fpm_neighbours(int dim, int64_t n_points, const double *points, int64_t n_query,
+                   double radius, int64_t *ptr, int64_t **idx) {
+    return neighbours_impl(dim, n_points, points, n_query, points, 1, radius, ptr, idx);
+}
+
+int fpm_neighbours_of(int dim, int64_t n_points, const double *points, int64_t n_query,
+                      const double *query, double radius, int64_t *ptr, int64_t **idx) {
+    return neighbours_impl(dim, n_points, points, n_query, query, 0, radius, ptr, idx);
+}
+
+/* ------------------------------------------------------------ small algebra */
+
+/* Eigen-decomposition of the symmetric n x n matrix a (destroyed) by cyclic Jacobi rotations:
+ * eigenvalues in ev, eigenvectors in the columns of v. */
+static void sym_eig(int n, double *a, double *ev, double *v) {
+    for (int i = 0; i < n; ++i)
+        for (int j = 0; j < n; ++j) v[i * n + j] = (i == j);
+    for (int sweep = 0; sweep < 50; ++sweep) {
+        double off = 0.0, diag = 0.0;
+        for (int i = 0; i < n; ++i) {
+            diag += a[i * n + i] * a[i * n + i];
+            for (int j = i + 1; j < n; ++j) off += a[i * n + j] * a[i * n + j];
+        }
+        if (off <= 1e-28 * diag || off == 0.0) break;
+        for (int p = 0; p < n; ++p)
+            for (int q = p + 1; q < n; ++q) {
+                double apq = a[p * n + q];
+                if (apq == 0.0) continue;
+                double theta = (a[q * n + q] - a[p * n + p]) / (2.0 * apq);
+                double t = (theta >= 0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+                double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
+                for (int k = 0; k < n; ++k) {
+                    double akp = a[k * n + p], akq = a[k * n + q];
+                    a[k * n + p] = c * akp - s * akq;
+                    a[k * n + q] = s * akp + c * akq;
+                }
+                for (int k = 0; k < n; ++k) {
+                    double apk = a[p * n + k], aqk = a[q * n + k];
+                    a[p * n + k] = c * apk - s * aqk;
+                    a[q * n + k] = s * apk + c * aqk;
+                }
+                for (int k = 0; k < n; ++k) {
+                    double vkp = v[k * n + p], vkq = v[k * n + q];
+                    v[k * n + p] = c * vkp - s * vkq;
+                    v[k * n + q] = s * vkp + c * vkq;
+                }
+            }
+    }
+    for (int i = 0; i < n; ++i) ev[i] = a[i * n + i];
+}
+
+/* Pseudo-inverse of the symmetric n x n matrix a (destroyed) into inv; eigenvalues below
+ * rel * max eigenvalue are dropped. Returns the smallest eigenvalue. */
+static double sym_pinv(int n, double *a, double *inv, double rel) {
+    double ev[FPM_MAX_UNKNOWNS], v[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
+    sym_eig(n, a, ev, v);
+    double emax = 0.0, emin = ev[0];
+    for (int i = 0; i < n; ++i) {
+        if (ev[i] > emax) emax = ev[i];
+        if (ev[i] < emin) emin = ev[i];
+    }
+    for (int i = 0; i < n; ++i)
+        for (int j = 0; j < n; ++j) {
+            double s = 0.0;
+            for (int k = 0; k < n; ++k)
+                if (ev[k] > rel * emax) s += v[i * n + k] * v[j * n + k] / ev[k];
+            inv[i * n + j] = s;
+        }
+    return emin;
+}
+
+/* Monomials of the scaled offset d: 2D dx, dy, dx^2/2, dx dy, dy^2/2; 3D the 9 analogues
+ * (first derivatives, then xx, xy, xz, yy, yz, zz with 1/2 on the squares). */
+static int monomials(int dim, const double *d, double *m) {
+    if (dim == 2) {
+        m[0] = d[0]; m[1] = d[1];
+        m[2] = 0.5 * d[0] * d[0]; m[3] = d[0] * d[1]; m[4] = 0.5 * d[1] * d[1];
+        return 5;
+    }
+    m[0] = d[0]; m[1] = d[1]; m[2] = d[2];
+    m[3] = 0.5 * d[0] * d[0]; m[4] = d[0] * d[1]; m[5] = d[0] * d[2];
+    m[6] = 0.5 * d[1] * d[1]; m[7] = d[1] * d[2]; m[8] = 0.5 * d[2] * d[2];
+    return 9;
+}
+
+/* Scaled offset and Gaussian weight of neighbour j seen from row i. */
+static double offset_weight(int dim, const double *x, int64_t i, int64_t j, double inv_h,
+                            double alpha, double *d) {
+    double r2 = 0.0;
+    for (int a = 0; a < dim; ++a) {
+        d[a] = (x[j * dim + a] - x[i * dim + a]) * inv_h;
+        r2 += d[a] * d[a];
+    }
+    return exp(-alpha * r2);
+}
+
+/* Per-row scratch: the weights and monomials of a row's neighbours, computed once. */
+typedef struct {
+    int64_t cap;
+    double *w, *m;
+} Scratch;
+
+static int scratch_reserve(Scratch *s, int64_t nk, int nm) {
+    if (nk <= s->cap) return FPM_OK;
+    int64_t cap = 2 * nk + 16;
+    double *w = realloc(s->w, (size_t)cap * sizeof(double));
+    if (w) s->w = w;
+    double *m = realloc(s->m, (size_t)(cap * (nm + 1)) * sizeof(double));
+    if (m) s->m = m;
+    if (!w || !m) return FPM_ERR_NOMEM;
+    s->cap = cap;
+    return FPM_OK;
+}
+
+static void scratch_free(Scratch *s) { free(s->w); free(s->m); }
+
+/* ------------------------------------------------------------- WLS stencils */
+
+int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                        const int64_t *idx, double h, double alpha, double eig_floor,
+                        double *coef, double *min_eig) {
+    if (dim != 2 && dim != 3) return FPM_ERR_DIM;
+    const int nm = dim == 2 ? 5 : 9;
+    const double inv_h = 1.0 / h;
+    Scratch s = {0, NULL, NULL};
+    for (int64_t i = 0; i < n_rows; ++i) {
+        const int64_t k0 = ptr[i], nk = ptr[i + 1] - ptr[i];
+        if (scratch_reserve(&s, nk, nm)) return FPM_ERR_NOMEM;
+        double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS] = {0};
+        double inv[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
+        double d[3], wsum = 0.0;
+        for (int64_t k = 0; k < nk; ++k) {
+            double *m = s.m + k * nm;
+            double w = s.w[k] = offset_weight(dim, x, i, idx[k0 + k], inv_h, alpha, d);
+            monomials(dim, d, m);
+            wsum += w;
+            for (int p = 0; p < nm; ++p)
+                for (int q = p; q < nm; ++q) a[p * nm + q] += w * m[p] * m[q];
+        }
+        for (int p = 0; p < nm; ++p)
+            for (int q = 0; q < p; ++q) a[p * nm + q] = a[q * nm + p];
+        double emin = 0.0;
+        if (wsum > 0.0) {
+            for (int p = 0; p < nm * nm; ++p) a[p] /= wsum;
+            emin = sym_pinv(nm, a, inv, 1e-14);
+        }
+        min_eig[i] = emin;
+        const int ok = wsum > 0.0 && emin > eig_floor;
+        for (int64_t k = 0; k < nk; ++k) {
+            double *c = coef + (k0 + k) * nm;
+            const double *m = s.m + k * nm;
+            const double w = ok ? s.w[k] / wsum : 0.0;
+            for (int p = 0; p < nm; ++p) {
+                double acc = 0.0;
+                for (int q = 0; q < nm; ++q) acc += inv[p * nm + q] * m[q];
+                c[p] = w * acc;
+            }
+        }
+    }
+    scratch_free(&s);
+    return FPM_OK;
+}
+
+int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                    const int64_t *idx, double h, double alpha, const double *normal,
+                    const int8_t *row_kind, double *coef, double *c_lap, double *c_neu) {
+    if (dim != 2 && dim != 3) return FPM_ERR_DIM;
+    const int nu = dim == 2 ? 6 : 10; /* value + derivatives */
+    const double inv_h = 1.0 / h;
+    Scratch s = {0, NULL, NULL};
+    for (int64_t i = 0; i < n_rows; ++i) {
+        const int64_t k0 = ptr[i], nk = ptr[i + 1] - ptr[i];
+        c_lap[i] = 0.0;
+        c_neu[i] = 0.0;
+        if (row_kind[i] == 2) {
+            for (int64_t k = 0; k < nk; ++k) coef[k0 + k] = 0.0;
+            continue;
+        }
+        if (scratch_reserve(&s, nk, nu)) return FPM_ERR_NOMEM;
+        double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS] = {0};
+        double inv[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
+        double d[3];
+        for (int64_t k = 0; k < nk; ++k) {
+            double *m = s.m + k * nu;
+            double w = s.w[k] = offset_weight(dim, x, i, idx[k0 + k], inv_h, alpha, d);
+            m[0] = 1.0;
+            monomials(dim, d, m + 1);
+            for (int p = 0; p < nu; ++p)
+                for (int q = p; q < nu; ++q) a[p * nu + q] += w * m[p] * m[q];
+        }
+        /* Laplacian row: the second-derivative unknowns on the diagonal of the Hessian. */
+        double lap[FPM_MAX_UNKNOWNS] = {0};
+        if (dim == 2) { lap[3] = 1.0; lap[5] = 1.0; }
+        else { lap[4] = 1.0; lap[7] = 1.0; lap[9] = 1.0; }
+        double neu[FPM_MAX_UNKNOWNS] = {0};
+        if (row_kind[i] == 1)
+            for (int c = 0; c < dim; ++c) neu[1 + c] = normal[i * dim + c];
+        for (int p = 0; p < nu; ++p)
+            for (int q = p; q < nu; ++q) a[p * nu + q] += lap[p] * lap[q] + neu[p] * neu[q];
+        for (int p = 0; p < nu; ++p)
+            for (int q = 0; q < p; ++q) a[p * nu + q] = a[q * nu + p];
+        sym_pinv(nu, a, inv, 1e-13);
+        /* Only the fitted centre value (row 0 of the inverse) is needed. */
+        double cl = 0.0, cn = 0.0;
+        for (int q = 0; q < nu; ++q) {
+            cl += inv[q] * lap[q];
+            cn += inv[q] * neu[q];
+        }
+        c_lap[i] = cl;
+        c_neu[i] = cn;
+        for (int64_t k = 0; k < nk; ++k) {
+            const double *m = s.m + k * nu;
+            double acc = 0.0;
+            for (int q = 0; q < nu; ++q) acc += inv[q] * m[q];
+            coef[k0 + k] = s.w[k] * acc;
+        }
+    }
+    scratch_free(&s);
+    return FPM_OK;
+}

@@ -1,0 +1,52 @@
+/* Compiled kernels of fpm-petsc: neighbour search and weighted-least-squares (WLS) stencils.
+ *
+ * Plain C99, no Python: the Cython layer (_compiled.pyx) owns all memory handed in and out.
+ * Every kernel has a NumPy twin in fpm_petsc/kernels/reference.py that the tests compare against.
+ * Arrays are row-major; particle indices are int64; dim is 2 or 3.
+ */
+#ifndef FPM_KERNELS_H
+#define FPM_KERNELS_H
+#include <stdint.h>
+
+/* Largest number of WLS unknowns: 1 + 9 (value + first and second derivatives in 3D). */
+#define FPM_MAX_UNKNOWNS 10
+
+/* Error codes returned by the kernels. */
+#define FPM_OK 0
+#define FPM_ERR_DIM -1
+#define FPM_ERR_NOMEM -2
+
+/* Neighbours within `radius` of each of the first n_query points, among all n_points points
+ * (a cell list with cells of at least `radius`). The query points are points[0:n_query], so a
+ * point is not its own neighbour. On return row i is idx[ptr[i]:ptr[i+1]]; *idx is allocated
+ * with malloc and owned by the caller (free it with fpm_free). */
+int fpm_neighbours(int dim, int64_t n_points, const double *points, int64_t n_query,
+                   double radius, int64_t *ptr, int64_t **idx);
+
+/* Neighbours of n_query outside points among n_points points (no self exclusion); same output. */
+int fpm_neighbours_of(int dim, int64_t n_points, const double *points, int64_t n_query,
+                      const double *query, double radius, int64_t *ptr, int64_t **idx);
+
+void fpm_free(void *p);
+
+/* WLS derivative stencils (Tiwari & Kuhnert, eq. 11): at row i, with scaled offsets
+ * d = (x_j - x_i) / h, weights w = exp(-alpha |d|^2) and the monomials m(d) (2D: dx, dy, dx^2/2,
+ * dx dy, dy^2/2), the fit a = A^{-1} sum_j w_j m_j (f_j - f_i) with A = sum_j w_j m_j m_j^T.
+ * coef[k, :] = w_j A^{-1} m_j for the k-th neighbour entry, so that derivative q of f is
+ * sum_k coef[k, q] (f_j - f_i) / h^order(q). min_eig[i] is the smallest eigenvalue of
+ * A / sum_j w_j (the neighbourhood's quality; 0 for collinear neighbours); rows whose min_eig
+ * is not above eig_floor get zero coefficients. */
+int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                        const int64_t *idx, double h, double alpha, double eig_floor,
+                        double *coef, double *min_eig);
+
+/* WLS Poisson rows (Tiwari & Kuhnert, section 4.1): unknowns [p, first and second derivatives]
+ * (scaled by h), rows: the neighbours' Taylor rows (weights w_j), the Laplacian row
+ * p_xx + p_yy = h^2 f (weight 1) and, where row_kind == 1, the Neumann row n . grad p = h g
+ * (weight 1). The fitted centre value is p_i = sum_k coef[k] p_j + c_lap[i] h^2 f_i
+ * + c_neu[i] h g_i. Rows with row_kind == 2 (Dirichlet) are skipped (left as zero). */
+int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                    const int64_t *idx, double h, double alpha, const double *normal,
+                    const int8_t *row_kind, double *coef, double *c_lap, double *c_neu);
+
+#endif
