@@ -1,0 +1,36 @@
+"""Test set-up: the same suite runs serially and under `mpirun -n 2`.
+
+Tests assert on reduced values, so every rank reaches the same verdict. Only rank 0 reports.
+Under MPI a failing test prints its report from the rank it failed on and aborts the job, so
+that no rank waits forever in a collective the failed rank will never reach.
+"""
+import sys
+
+import fpm_petsc  # noqa: F401  (puts Debian's petsc4py on the path)
+import pytest
+from mpi4py import MPI
+
+
+@pytest.fixture
+def comm():
+    return MPI.COMM_WORLD
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    world = MPI.COMM_WORLD
+    if world.size > 1 and report.failed:
+        sys.stderr.write(f"\n[rank {world.rank} of {world.size}] {item.nodeid} failed "
+                         f"({call.when}):\n{report.longreprtext}\n")
+        sys.stderr.flush()
+        world.Abort(1)
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_configure(config):
+    if MPI.COMM_WORLD.rank > 0:
+        reporter = config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            config.pluginmanager.unregister(reporter)

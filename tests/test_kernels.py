@@ -1,0 +1,63 @@
+"""The compiled kernels agree with their NumPy reference implementations."""
+import numpy as np
+import pytest
+
+from fpm_petsc.kernels import compiled, reference
+from fpm_petsc.wls import DIRICHLET, INTERIOR, NEUMANN
+
+from clouds import random_points
+
+
+def _cloud(dim, n=600, seed=5):
+    return random_points(n, seed, dim=dim)
+
+
+def _sorted_rows(ptr, idx):
+    return [sorted(idx[ptr[i]:ptr[i + 1]]) for i in range(len(ptr) - 1)]
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_compiled_neighbours_match_reference(dim):
+    x = _cloud(dim)
+    radius = 0.12 if dim == 2 else 0.25
+    n_query = len(x) - 50  # the last points play ghosts: neighbours, but no rows
+    c = compiled.neighbours(x, n_query, radius)
+    r = reference.neighbours(x, n_query, radius)
+    assert np.array_equal(c[0], r[0])
+    assert _sorted_rows(*c) == _sorted_rows(*r)
+    q = random_points(40, 9, dim=dim) * 1.2 - 0.1  # partly outside the cloud's box
+    assert _sorted_rows(*compiled.neighbours_of(x, q, radius)) == \
+        _sorted_rows(*reference.neighbours_of(x, q, radius))
+
+
+def test_neighbours_of_an_empty_cloud():
+    ptr, idx = compiled.neighbours(np.zeros((0, 2)), 0, 0.1)
+    assert ptr.tolist() == [0] and len(idx) == 0
+    ptr, idx = compiled.neighbours_of(np.zeros((0, 2)), np.ones((3, 2)), 0.1)
+    assert ptr.tolist() == [0, 0, 0, 0]
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_compiled_derivative_stencils_match_reference(dim):
+    x = _cloud(dim)
+    h = 0.12 if dim == 2 else 0.3
+    ptr, idx = compiled.neighbours(x, len(x), h)
+    c_coef, c_eig = compiled.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7)
+    r_coef, r_eig = reference.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7)
+    np.testing.assert_allclose(c_eig, r_eig, rtol=1e-8, atol=1e-13)
+    scale = np.abs(r_coef).max()
+    np.testing.assert_allclose(c_coef, r_coef, rtol=0, atol=1e-10 * scale)
+
+
+def test_compiled_poisson_rows_match_reference():
+    x = _cloud(2)
+    h = 0.12
+    ptr, idx = compiled.neighbours(x, len(x), h)
+    kind = np.array([INTERIOR, NEUMANN, DIRICHLET], np.int8)[np.arange(len(x)) % 3]
+    angle = np.arange(len(x)) * 0.7
+    normal = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    c = compiled.wls_poisson(x, ptr, idx, len(x), h, 6.0, normal, kind)
+    r = reference.wls_poisson(x, ptr, idx, len(x), h, 6.0, normal, kind)
+    for got, want in zip(c, r):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * max(1.0, np.abs(want).max()))
+    assert np.all(c[0][np.repeat(kind, np.diff(ptr)) == DIRICHLET] == 0)

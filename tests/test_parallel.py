@@ -1,0 +1,82 @@
+"""Decomposition, migration and ghosts on any number of ranks."""
+import numpy as np
+from mpi4py import MPI
+
+from fpm_petsc.kernels import reference
+from fpm_petsc.manufactured import _share
+from fpm_petsc.parallel import RCB, Halo, global_max, global_min, global_sum, migrate, needs_rebalance
+
+from clouds import distributed_random_cloud, random_points
+
+
+def _each_id_once(comm, ids, n):
+    """True on all ranks when the ids over all ranks are exactly 0 .. n-1, each once (checked
+    by sending each id to rank id % size, so that no rank gathers all of them)."""
+    dest = ids % comm.size
+    got = migrate(comm, dest, {"ids": ids})["ids"]
+    mine = np.arange(comm.rank, n, comm.size)
+    ok = len(got) == len(mine) and np.array_equal(np.sort(got), mine)
+    return comm.allreduce(ok, op=MPI.LAND)
+
+
+def test_rcb_balances_the_load(comm):
+    cloud, rcb = distributed_random_cloud(comm, 5000)
+    loads = comm.allgather(len(cloud.ids))
+    assert max(loads) - min(loads) <= 2
+    assert not needs_rebalance(comm, len(cloud.ids))
+    assert comm.allreduce(bool(np.all(rcb.owner(cloud.x) == comm.rank)), op=MPI.LAND)
+
+
+def test_migration_loses_and_duplicates_no_particle(comm):
+    n = 3000
+    cloud, rcb = distributed_random_cloud(comm, n)
+    x, ids = cloud.x, cloud.ids
+    payload = np.stack([ids * 2.0, -ids * 1.0], axis=1)  # travels with its particle
+    rng = np.random.default_rng(11 + comm.rank)
+    for move in range(25):
+        x = x + rng.normal(scale=0.05, size=x.shape)
+        if move % 5 == 4:  # rebalance now and then, as a run does when the load drifts
+            rcb = RCB.build(comm, x)
+        moved = migrate(comm, rcb.owner(x), {"x": x, "ids": ids, "payload": payload})
+        x, ids, payload = moved["x"], moved["ids"], moved["payload"]
+        assert comm.allreduce(bool(np.all(rcb.owner(x) == comm.rank)), op=MPI.LAND)
+        assert global_sum(comm, len(ids)) == n
+        assert comm.allreduce(bool(np.array_equal(payload[:, 0], ids * 2.0)), op=MPI.LAND)
+    assert _each_id_once(comm, ids, n)
+
+
+def test_ghosts_are_exactly_the_particles_within_h(comm):
+    n, h = 1500, 0.07
+    cloud, rcb = distributed_random_cloud(comm, n)
+    halo = Halo.build(comm, rcb, cloud.x, cloud.ids, h)
+    # The test (not the program) knows the whole cloud, to find the expected ghosts by brute force.
+    everything = random_points(n, 3)
+    others = np.setdiff1d(np.arange(n), cloud.ids)
+    ptr, idx = reference.neighbours_of(cloud.x, everything[others], h)
+    expected = others[np.diff(ptr) > 0]
+    ok = np.array_equal(np.sort(halo.ghost_ids), expected)
+    ok &= len(np.unique(halo.ghost_ids)) == halo.n_ghost
+    ok &= np.allclose(halo.ghost_x, everything[halo.ghost_ids])
+    # Exchanging a field delivers each ghost its owner's value; global numbers are consistent.
+    ok &= np.array_equal(halo.exchange(cloud.ids * 10), halo.ghost_ids * 10)
+    vector = np.stack([cloud.x[:, 1], cloud.ids.astype(float)], axis=1)
+    ok &= np.array_equal(halo.exchange(vector), np.stack([halo.ghost_x[:, 1],
+                                                          halo.ghost_ids.astype(float)], axis=1))
+    owner_global = migrate(comm, halo.ghost_rank, {"g": halo.ghost_global, "i": halo.ghost_index})
+    ok &= np.array_equal(owner_global["g"] - halo.offset, owner_global["i"])
+    assert comm.allreduce(bool(ok), op=MPI.LAND)
+    assert global_sum(comm, halo.n_ghost) > 0 or comm.size == 1
+    halo.destroy()
+
+
+def test_reductions_on_a_rank_without_particles(comm):
+    values = np.arange(5.0) if comm.rank == 0 else np.zeros(0)
+    assert global_max(comm, values) == 4.0
+    assert global_min(comm, values) == 0.0
+    assert global_sum(comm, values.sum()) == 10.0
+    assert global_max(comm, np.zeros(0), empty=-1.0) == -1.0
+
+
+def test_share_covers_every_index_once(comm):
+    parts = [_share(101, r, 3) for r in range(3)]
+    assert np.array_equal(np.concatenate(parts), np.arange(101))

@@ -1,0 +1,120 @@
+"""The WLS pressure rows and both solvers on manufactured problems."""
+import numpy as np
+import pytest
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from fpm_petsc.manufactured import RCB, poisson_case
+from fpm_petsc.parallel import global_max, global_sum
+from fpm_petsc.pressure import make_solver
+
+RESOLUTIONS = {"square": (17, 25, 33), "disk": (21, 31, 41)}
+
+
+def _solve(case, solver, rtol=1e-11, p0=None, **settings):
+    comm = case.system.halo.comm
+    s = make_solver(solver, comm, rtol=rtol, max_iterations=200000, **settings)
+    p0 = np.zeros(case.system.n_owned) if p0 is None else p0
+    p, info = s.solve(case.system, p0)
+    return p, info
+
+
+@pytest.mark.parametrize("shape", ["square", "disk"])
+@pytest.mark.parametrize("solver", ["krylov", "local"])
+def test_poisson_error_falls_with_second_order(comm, shape, solver):
+    errors, spacings = [], []
+    for n_side in RESOLUTIONS[shape]:
+        case = poisson_case(comm, shape, n_side)
+        p, info = _solve(case, solver)
+        assert info.converged and info.residual <= 1e-11
+        errors.append(case.errors(p)[1])
+        spacings.append(1.0 / (n_side - 1))
+    order = np.polyfit(np.log(spacings), np.log(errors), 1)[0]
+    assert order >= 1.8, (errors, order)
+    assert all(np.diff(np.log(errors)) / np.diff(np.log(spacings)) >= 1.6)
+
+
+@pytest.mark.parametrize("shape", ["square", "disk"])
+def test_local_iteration_and_krylov_agree(comm, shape):
+    case = poisson_case(comm, shape, 25)
+    p_local, _ = _solve(case, "local", rtol=1e-10)
+    p_krylov, _ = _solve(case, "krylov", rtol=1e-10)
+    # Both meet ||d - (I - C) p|| <= 1e-10 ||d||, so their difference does in the same measure;
+    # pointwise it is 1e-8 (the matrix's conditioning), far below the discretisation error.
+    system = case.system
+    difference = system.apply(p_local - p_krylov)
+    assert np.sqrt(global_sum(comm, difference @ difference)) <= 2e-10 * system.rhs_norm()
+    scale = global_max(comm, np.abs(p_krylov))
+    assert global_max(comm, np.abs(p_local - p_krylov), empty=0.0) <= 1e-7 * scale
+    assert global_max(comm, np.abs(p_local - p_krylov), empty=0.0) <= 1e-3 * case.errors(p_krylov)[0]
+
+
+@pytest.mark.parametrize("solver", ["krylov", "local"])
+def test_same_pressure_per_id_on_one_and_all_ranks(comm, solver):
+    rtol = 1e-13 if solver == "krylov" else 1e-12
+    case = poisson_case(comm, "disk", 25)
+    p, _ = _solve(case, solver, rtol=rtol)
+    serial = poisson_case(MPI.COMM_SELF, "disk", 25)
+    p_serial, _ = _solve(serial, solver, rtol=rtol)
+    by_id = dict(zip(serial.cloud.ids.tolist(), p_serial))
+    reference = np.array([by_id[i] for i in case.cloud.ids.tolist()])
+    assert global_max(comm, np.abs(p - reference), empty=0.0) <= 1e-9
+
+
+@pytest.mark.parametrize("solver", ["krylov", "local"])
+def test_warm_start_from_the_solution_needs_no_iteration(comm, solver):
+    case = poisson_case(comm, "square", 21)
+    p, _ = _solve(case, solver, rtol=1e-12)
+    p_again, info = _solve(case, solver, rtol=1e-9, p0=p)
+    assert info.iterations == 0 and info.converged
+    assert global_max(comm, np.abs(p_again - p), empty=0.0) == 0.0
+
+
+def test_paper_stopping_test_reports_the_true_residual(comm):
+    case = poisson_case(comm, "square", 33)
+    p, info = _solve(case, "local", rtol=1e-6, stopping="paper")
+    assert info.converged and info.change <= 1e-6
+    assert info.residual == pytest.approx(case.system.relative_residual(p), rel=1e-12)
+    # The paper's test stops long before the residual test at the same tolerance.
+    _, strict = _solve(case, "local", rtol=1e-6, stopping="residual")
+    assert strict.iterations > info.iterations and info.residual > 1e-6
+
+
+def test_local_iteration_stops_at_its_time_budget(comm):
+    case = poisson_case(comm, "square", 33)
+    _, info = _solve(case, "local", rtol=1e-14, time_budget=0.05)
+    assert info.reason == "time_budget" and not info.converged and info.residual > 1e-14
+
+
+def test_krylov_takes_its_method_from_the_options_database(comm):
+    options = PETSc.Options()
+    options["fpm_pressure_ksp_type"] = "bcgs"
+    try:
+        case = poisson_case(comm, "square", 21)
+        solver = make_solver("krylov", comm, rtol=1e-10)
+        p, info = solver.solve(case.system, np.zeros(case.system.n_owned))
+        assert solver.ksp.getType() == "bcgs" and solver.ksp.getPC().getType() == "hypre"
+        assert info.converged and info.residual <= 1e-10
+    finally:
+        options.delValue("fpm_pressure_ksp_type")
+
+
+def test_solvers_work_with_a_rank_that_owns_nothing(comm):
+    # Rank 0 owns all of [x < 10], i.e. everything; the other ranks own empty boxes.
+    size = comm.size
+    if size == 1:
+        rcb = RCB(dim=2, lo=np.zeros(1, np.int64), hi=np.ones(1, np.int64),
+                  axis=np.zeros(1, np.int64), cut=np.zeros(1), left=-np.ones(1, np.int64),
+                  right=-np.ones(1, np.int64))
+    else:
+        rcb = RCB(dim=2, lo=np.array([0, 0, 1]), hi=np.array([size, 1, size]),
+                  axis=np.zeros(3, np.int64), cut=np.array([10.0, 0, 0]),
+                  left=np.array([1, -1, -1]), right=np.array([2, -1, -1]))
+    case = poisson_case(comm, "square", 21, decomposition=rcb)
+    assert (case.system.n_owned == 0) == (comm.rank > 0)
+    balanced = poisson_case(comm, "square", 21)
+    for solver in ("krylov", "local"):
+        p, info = _solve(case, solver, rtol=1e-12)
+        q, _ = _solve(balanced, solver, rtol=1e-12)
+        assert info.converged
+        assert case.errors(p)[0] == pytest.approx(balanced.errors(q)[0], rel=1e-6)

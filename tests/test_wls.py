@@ -1,0 +1,93 @@
+"""WLS operators on distributed clouds (owned + ghost particles)."""
+import numpy as np
+import pytest
+
+from fpm_petsc.manufactured import distributed_cloud
+from fpm_petsc.neighbours import find_neighbours
+from fpm_petsc.parallel import RCB, Halo, global_max
+from fpm_petsc.wls import DegenerateStencilError, derivative_stencils
+
+from clouds import distributed_random_cloud
+
+# q(x, y) = 1 + 2x - 3y + 0.7x^2 - 1.3xy + 2.1y^2 and its derivatives.
+def _quadratic(x):
+    return 1 + 2 * x[:, 0] - 3 * x[:, 1] + 0.7 * x[:, 0] ** 2 - 1.3 * x[:, 0] * x[:, 1] \
+        + 2.1 * x[:, 1] ** 2
+
+
+def _quadratic_gradient(x):
+    return np.stack([2 + 1.4 * x[:, 0] - 1.3 * x[:, 1], -3 - 1.3 * x[:, 0] + 4.2 * x[:, 1]], axis=1)
+
+
+def _stencils_on(comm, cloud, rcb, h):
+    halo = Halo.build(comm, rcb, cloud.x, cloud.ids, h)
+    x_local = np.concatenate([cloud.x, halo.ghost_x])
+    nbrs = find_neighbours(x_local, len(cloud.x), h)
+    return derivative_stencils(x_local, nbrs, h, ids=cloud.ids), x_local
+
+
+@pytest.mark.parametrize("layout", ["random", "jittered"])
+def test_operators_reproduce_quadratics(comm, layout):
+    if layout == "random":
+        cloud, rcb = distributed_random_cloud(comm, 2000)
+        h = 0.08
+    else:
+        cloud, rcb = distributed_cloud(comm, "square", 41, jitter=0.3)
+        h = 3.0 / 40
+    ops, x_local = _stencils_on(comm, cloud, rcb, h)
+    q = _quadratic(x_local)
+    x = cloud.x
+    errors = {
+        "gradient": np.abs(ops.grad(q) - _quadratic_gradient(x)),
+        "xx": np.abs(ops.second["xx"] @ q - 1.4),
+        "xy": np.abs(ops.second["xy"] @ q + 1.3),
+        "yy": np.abs(ops.second["yy"] @ q - 4.2),
+        "laplacian": np.abs(ops.lap(q) - 5.6),
+        "divergence": np.abs(ops.div(np.stack([q, 2 * q], axis=1))
+                             - _quadratic_gradient(x) @ np.array([1.0, 2.0])),
+    }
+    for name, error in errors.items():
+        assert global_max(comm, error, empty=0.0) < 1e-10, name
+
+
+def _single_rank_cloud(comm, x):
+    """All of x on rank 0 (a tiny hand-made cloud), nothing elsewhere."""
+    x = np.asarray(x, dtype=np.float64) if comm.rank == 0 else np.zeros((0, 2))
+    ids = np.arange(len(x)) + 100
+    rcb = RCB(dim=2, lo=np.array([0, 0, 1]), hi=np.array([comm.size, 1, comm.size]),
+              axis=np.zeros(3, np.int64), cut=np.array([1e9, 0, 0]),
+              left=np.array([1, -1, -1]), right=np.array([2, -1, -1])) if comm.size > 1 else \
+        RCB(dim=2, lo=np.zeros(1, np.int64), hi=np.ones(1, np.int64), axis=np.zeros(1, np.int64),
+            cut=np.zeros(1), left=-np.ones(1, np.int64), right=-np.ones(1, np.int64))
+    halo = Halo.build(comm, rcb, x, ids, 1.0)
+    x_local = np.concatenate([x, halo.ghost_x])
+    return x_local, find_neighbours(x_local, len(x), 1.0), ids
+
+
+def _collective_error(comm, build):
+    """The message of the DegenerateStencilError raised on rank 0, shared with all ranks."""
+    try:
+        build()
+        message = None
+    except DegenerateStencilError as error:
+        message = str(error)
+    return comm.bcast(message, root=0)
+
+
+def test_too_few_neighbours_is_reported(comm):
+    # A lattice of spacing 1 seen with h = 1: interior points have 4 neighbours.
+    g = np.stack(np.meshgrid(np.arange(4.0), np.arange(4.0)), -1).reshape(-1, 2)
+    x_local, nbrs, ids = _single_rank_cloud(comm, g)
+    message = _collective_error(comm, lambda: derivative_stencils(x_local, nbrs, 1.0, ids=ids))
+    assert message is not None
+    assert message.startswith("particle 100 at (0.0, 0.0): 2 neighbours within h = 1")
+    assert "needs at least 5" in message
+
+
+def test_collinear_neighbours_are_reported(comm):
+    line = np.stack([np.linspace(0, 1, 12), 0.5 * np.linspace(0, 1, 12)], axis=1)
+    x_local, nbrs, ids = _single_rank_cloud(comm, line)
+    message = _collective_error(comm, lambda: derivative_stencils(x_local, nbrs, 1.0, ids=ids))
+    assert message is not None
+    assert "are degenerate (collinear" in message
+    assert "(and 11 more)" in message
