@@ -18,10 +18,8 @@ DEFAULT_ALPHA = 6.0
 # h = 2.5-3.5 spacings give 3e-4 to 5e-3; exactly collinear neighbours give 0 (round-off).
 DEFAULT_EIG_FLOOR = 1e-7
 
-# Positions of the derivatives among the fitted unknowns.
-_FIRST = {2: (0, 1), 3: (0, 1, 2)}
-_SECOND = {2: {"xx": 2, "xy": 3, "yy": 4},
-           3: {"xx": 3, "xy": 4, "xz": 5, "yy": 6, "yz": 7, "zz": 8}}
+# The second derivatives in the order of the fitted unknowns, and the pure ones.
+_SECOND = {2: ("xx", "xy", "yy"), 3: ("xx", "xy", "xz", "yy", "yz", "zz")}
 _PURE = {2: ("xx", "yy"), 3: ("xx", "yy", "zz")}
 
 
@@ -40,13 +38,13 @@ class DegenerateStencilError(ValueError):
 class DerivativeStencils:
     """Sparse WLS derivative operators D (n_owned x n_local): (D f)_i = sum_j c_ij (f_j - f_i).
 
-    gradient[a] is d/dx_a, second[name] the second derivatives ("xx", "xy", ...), laplacian
-    their trace; min_eig the quality of each neighbourhood.
+    gradient[a] is d/dx_a and laplacian the Laplacian; with all_second, second[name] holds each
+    second derivative ("xx", "xy", "yy", ...) instead. min_eig is each neighbourhood's quality.
     """
 
     gradient: list
-    second: dict
     laplacian: sp.csr_matrix
+    second: dict
     min_eig: np.ndarray
 
     def grad(self, f_local):
@@ -63,22 +61,31 @@ class DerivativeStencils:
 
 
 def derivative_stencils(x_local, neighbours, h, alpha=DEFAULT_ALPHA, ids=None,
-                        eig_floor=DEFAULT_EIG_FLOOR, backend="compiled"):
+                        eig_floor=DEFAULT_EIG_FLOOR, all_second=False, backend="compiled"):
     """The WLS derivative operators of the owned particles (local; eq. 11 of the paper).
 
     Raises DegenerateStencilError naming the particles whose neighbourhood is too small
     (fewer neighbours than unknowns) or degenerate (e.g. collinear neighbours)."""
     x_local = np.ascontiguousarray(x_local, dtype=np.float64)
     dim = x_local.shape[1]
-    n = neighbours.n_rows
-    coef, min_eig = kernels(backend).wls_derivatives(
-        x_local, neighbours.ptr, neighbours.idx, n, float(h), float(alpha), float(eig_floor))
+    data, min_eig = kernels(backend).wls_derivatives(
+        x_local, neighbours.ptr, neighbours.idx, neighbours.n_rows, float(h), float(alpha),
+        float(eig_floor), bool(all_second))
     _check_neighbourhoods(x_local, neighbours, min_eig, eig_floor, ids, dim)
-    pattern = _Pattern(neighbours, len(x_local))
-    gradient = [pattern.matrix(coef[:, k] / h) for k in _FIRST[dim]]
-    second = {name: pattern.matrix(coef[:, k] / h ** 2) for name, k in _SECOND[dim].items()}
-    lap = pattern.matrix(sum(coef[:, _SECOND[dim][name]] for name in _PURE[dim]) / h ** 2)
-    return DerivativeStencils(gradient=gradient, second=second, laplacian=lap, min_eig=min_eig)
+    n = neighbours.n_rows
+    if len(x_local) >= 2 ** 31 - 1:
+        raise ValueError("more than 2^31 local particles on one rank")
+    indices = kernels(backend).operator_pattern(neighbours.ptr, neighbours.idx, n)
+    indptr = (neighbours.ptr + np.arange(n + 1)).astype(np.int32)
+    shape = (n, len(x_local))
+    ops = [sp.csr_matrix((row, indices, indptr), shape=shape) for row in data]
+    if all_second:
+        second = dict(zip(_SECOND[dim], ops[dim:]))
+        laplacian = sum(second[name] for name in _PURE[dim])
+    else:
+        second, laplacian = {}, ops[dim]
+    return DerivativeStencils(gradient=ops[:dim], laplacian=laplacian, second=second,
+                              min_eig=min_eig)
 
 
 def _check_neighbourhoods(x, neighbours, min_eig, eig_floor, ids, dim):
@@ -99,29 +106,6 @@ def _check_neighbourhoods(x, neighbours, min_eig, eig_floor, ids, dim):
                    f"<= {eig_floor:.1e})")
         reasons.append((int(ids[i]), x[i], int(counts[i]), float(min_eig[i]), why))
     raise DegenerateStencilError(reasons)
-
-
-class _Pattern:
-    """The CSR pattern shared by all operators: each row's neighbours, then its diagonal."""
-
-    def __init__(self, neighbours, n_local):
-        n = neighbours.n_rows
-        rows = neighbours.rows()
-        self.shape = (n, n_local)
-        self.rows = rows
-        self.entry = np.arange(len(neighbours.idx)) + rows  # position of each neighbour entry
-        self.diag = neighbours.ptr[1:] + np.arange(n)  # position of each row's diagonal
-        self.indices = np.empty(len(neighbours.idx) + n, dtype=np.int64)
-        self.indices[self.entry] = neighbours.idx
-        self.indices[self.diag] = np.arange(n)
-        self.indptr = neighbours.ptr + np.arange(n + 1)
-
-    def matrix(self, c):
-        """The operator f -> sum_j c_ij (f_j - f_i) for the entry coefficients c."""
-        data = np.empty(len(self.indices))
-        data[self.entry] = c
-        data[self.diag] = -np.bincount(self.rows, weights=c, minlength=self.shape[0])
-        return sp.csr_matrix((data, self.indices, self.indptr), shape=self.shape)
 
 
 # Kinds of Poisson rows.

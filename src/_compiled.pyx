@@ -5,6 +5,7 @@ import numpy as np
 cimport numpy as cnp
 from libc.stdint cimport int64_t, int8_t
 from libc.string cimport memcpy
+from libc.stdint cimport int32_t
 
 cnp.import_array()
 
@@ -16,7 +17,9 @@ cdef extern from "fpm_kernels.h":
     void fpm_free(void *p) nogil
     int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                             const int64_t *idx, double h, double alpha, double eig_floor,
-                            double *coef, double *min_eig) nogil
+                            int all_second, double *const *data, double *min_eig) nogil
+    void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+                              int32_t *cols) nogil
     int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const int64_t *idx, double h, double alpha, const double *normal,
                         const int8_t *row_kind, double *coef, double *c_lap, double *c_neu) nogil
@@ -95,27 +98,48 @@ def _csr(ptr, idx, Py_ssize_t n_rows, Py_ssize_t n_points):
 
 
 def wls_derivatives(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha,
-                    double eig_floor):
-    """(coef, min_eig): WLS derivative coefficients per neighbour entry, (nnz, n_monomials),
-    and the smallest eigenvalue of each row's normalised moment matrix."""
+                    double eig_floor, bint all_second=False):
+    """(data, min_eig): the WLS derivative operators as CSR data, n_ops arrays of nnz + n_rows, each
+    row's neighbours then its diagonal (see fpm_kernels.h), and each row's smallest eigenvalue
+    of the normalised moment matrix. Operators: gradient components, then the Laplacian or
+    (all_second) each second derivative."""
     cdef double[:, ::1] x = _points(points)
     ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
     cdef int dim = <int>x.shape[1]
-    nm = 5 if dim == 2 else 9
-    coef = np.zeros((idx.shape[0], nm), dtype=np.float64)
+    n_ops = (5 if dim == 2 else 9) if all_second else dim + 1
+    data = [np.zeros(idx.shape[0] + n_rows, dtype=np.float64) for _ in range(n_ops)]
     min_eig = np.zeros(n_rows, dtype=np.float64)
-    if idx.shape[0] == 0:
-        return coef, min_eig
+    if n_rows == 0:
+        return data, min_eig
     cdef int64_t[::1] p = ptr
-    cdef int64_t[::1] j = idx
-    cdef double[:, ::1] c = coef
+    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef double *outputs[10]
+    cdef double[::1] view
+    for o in range(n_ops):
+        view = data[o]
+        outputs[o] = &view[0]
     cdef double[::1] e = min_eig
     cdef int err
     with nogil:
         err = fpm_wls_derivatives(dim, n_rows, &x[0, 0], &p[0], &j[0], h, alpha, eig_floor,
-                                  &c[0, 0], &e[0])
+                                  all_second, outputs, &e[0])
     _check(err)
-    return coef, min_eig
+    return data, min_eig
+
+
+def operator_pattern(ptr, idx, Py_ssize_t n_rows):
+    """int32 column indices of the derivative operators' CSR layout: each row's neighbours,
+    then the row itself."""
+    ptr, idx = _csr(ptr, idx, n_rows, 2 ** 31 - 1)
+    cols = np.empty(idx.shape[0] + n_rows, dtype=np.int32)
+    if n_rows == 0:
+        return cols
+    cdef int64_t[::1] p = ptr
+    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef int32_t[::1] c = cols
+    with nogil:
+        fpm_operator_pattern(n_rows, &p[0], &j[0], &c[0])
+    return cols
 
 
 def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, normal, row_kind):

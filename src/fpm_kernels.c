@@ -255,10 +255,21 @@ static void scratch_free(Scratch *s) { free(s->w); free(s->m); }
 
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const int64_t *idx, double h, double alpha, double eig_floor,
-                        double *coef, double *min_eig) {
+                        int all_second, double *const *data, double *min_eig) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nm = dim == 2 ? 5 : 9;
-    const double inv_h = 1.0 / h;
+    const int n_ops = all_second ? nm : dim + 1;
+    const double inv_h = 1.0 / h, inv_h2 = inv_h * inv_h;
+    /* Output operator o combines the fitted unknowns with the weights op[o][.]. */
+    double op[FPM_MAX_UNKNOWNS][FPM_MAX_UNKNOWNS] = {{0}};
+    for (int o = 0; o < n_ops; ++o) {
+        if (o < dim) op[o][o] = inv_h;
+        else if (all_second) op[o][o] = inv_h2;
+    }
+    if (!all_second) { /* the Laplacian: the trace of the Hessian */
+        if (dim == 2) { op[dim][2] = inv_h2; op[dim][4] = inv_h2; }
+        else { op[dim][3] = inv_h2; op[dim][6] = inv_h2; op[dim][8] = inv_h2; }
+    }
     Scratch s = {0, NULL, NULL};
     for (int64_t i = 0; i < n_rows; ++i) {
         const int64_t k0 = ptr[i], nk = ptr[i + 1] - ptr[i];
@@ -283,19 +294,65 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
         }
         min_eig[i] = emin;
         const int ok = wsum > 0.0 && emin > eig_floor;
-        for (int64_t k = 0; k < nk; ++k) {
-            double *c = coef + (k0 + k) * nm;
-            const double *m = s.m + k * nm;
-            const double w = ok ? s.w[k] / wsum : 0.0;
-            for (int p = 0; p < nm; ++p) {
+        /* g[o][.] = op[o] A^{-1}: the row that turns sum_k w_k m_k (f_k - f_i) into operator o. */
+        double g[FPM_MAX_UNKNOWNS][FPM_MAX_UNKNOWNS];
+        for (int o = 0; o < n_ops; ++o)
+            for (int q = 0; q < nm; ++q) {
                 double acc = 0.0;
-                for (int q = 0; q < nm; ++q) acc += inv[p * nm + q] * m[q];
-                c[p] = w * acc;
+                for (int p = 0; p < nm; ++p) acc += op[o][p] * inv[p * nm + q];
+                g[o][q] = ok ? acc / wsum : 0.0;
+            }
+        double diag[FPM_MAX_UNKNOWNS] = {0};
+        for (int64_t k = 0; k < nk; ++k) {
+            const double *m = s.m + k * nm;
+            for (int o = 0; o < n_ops; ++o) {
+                double acc = 0.0;
+                for (int q = 0; q < nm; ++q) acc += g[o][q] * m[q];
+                acc *= s.w[k];
+                data[o][k0 + i + k] = acc;
+                diag[o] -= acc;
             }
         }
+        for (int o = 0; o < n_ops; ++o) data[o][ptr[i + 1] + i] = diag[o];
     }
     scratch_free(&s);
     return FPM_OK;
+}
+
+void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+                          int32_t *cols) {
+    for (int64_t i = 0; i < n_rows; ++i) {
+        for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) cols[k + i] = (int32_t)idx[k];
+        cols[ptr[i + 1] + i] = (int32_t)i;
+    }
+}
+
+/* Solves the symmetric positive definite n x n system a z = b by Cholesky (a destroyed);
+ * returns 0, or -1 where a is not numerically positive definite. */
+static int spd_solve(int n, double *a, double *b) {
+    for (int j = 0; j < n; ++j) {
+        double djj = a[j * n + j];
+        for (int k = 0; k < j; ++k) djj -= a[j * n + k] * a[j * n + k];
+        if (!(djj > 1e-13 * fabs(a[j * n + j]) && djj > 0.0)) return -1;
+        double ljj = sqrt(djj);
+        a[j * n + j] = ljj;
+        for (int i = j + 1; i < n; ++i) {
+            double s = a[i * n + j];
+            for (int k = 0; k < j; ++k) s -= a[i * n + k] * a[j * n + k];
+            a[i * n + j] = s / ljj;
+        }
+    }
+    for (int i = 0; i < n; ++i) {
+        double s = b[i];
+        for (int k = 0; k < i; ++k) s -= a[i * n + k] * b[k];
+        b[i] = s / a[i * n + i];
+    }
+    for (int i = n - 1; i >= 0; --i) {
+        double s = b[i];
+        for (int k = i + 1; k < n; ++k) s -= a[k * n + i] * b[k];
+        b[i] = s / a[i * n + i];
+    }
+    return 0;
 }
 
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
@@ -336,8 +393,12 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
             for (int q = p; q < nu; ++q) a[p * nu + q] += lap[p] * lap[q] + neu[p] * neu[q];
         for (int p = 0; p < nu; ++p)
             for (int q = 0; q < p; ++q) a[p * nu + q] = a[q * nu + p];
-        sym_pinv(nu, a, inv, 1e-13);
-        /* Only the fitted centre value (row 0 of the inverse) is needed. */
+        /* Only the fitted centre value is needed: row 0 of A^{-1}, i.e. A z = e_0 (A is
+         * symmetric). Cholesky where A is safely definite, the pseudo-inverse otherwise. */
+        double copy[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
+        memcpy(copy, a, sizeof(double) * (size_t)(nu * nu));
+        for (int q = 0; q < nu; ++q) inv[q] = q == 0;
+        if (spd_solve(nu, copy, inv)) sym_pinv(nu, a, inv, 1e-13);
         double cl = 0.0, cn = 0.0;
         for (int q = 0; q < nu; ++q) {
             cl += inv[q] * lap[q];

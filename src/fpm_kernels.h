@@ -32,13 +32,20 @@ void fpm_free(void *p);
 /* WLS derivative stencils (Tiwari & Kuhnert, eq. 11): at row i, with scaled offsets
  * d = (x_j - x_i) / h, weights w = exp(-alpha |d|^2) and the monomials m(d) (2D: dx, dy, dx^2/2,
  * dx dy, dy^2/2), the fit a = A^{-1} sum_j w_j m_j (f_j - f_i) with A = sum_j w_j m_j m_j^T.
- * coef[k, :] = w_j A^{-1} m_j for the k-th neighbour entry, so that derivative q of f is
- * sum_k coef[k, q] (f_j - f_i) / h^order(q). min_eig[i] is the smallest eigenvalue of
- * A / sum_j w_j (the neighbourhood's quality; 0 for collinear neighbours); rows whose min_eig
- * is not above eig_floor get zero coefficients. */
+ * Output: the operators D f = sum_j c_ij (f_j - f_i) in physical units, as CSR data in the
+ * layout "each row's neighbours, then its diagonal": operator o, row i, neighbour entry k sits at
+ * data[o][k + i] and the diagonal (-sum_j c_ij) at data[o][ptr[i + 1] + i]. The operators are d/dx_a (a < dim) and then, if all_second is 0, the Laplacian;
+ * otherwise each second derivative (2D: xx, xy, yy). min_eig[i] is the smallest eigenvalue of
+ * A / sum_j w_j (the neighbourhood's quality; 0 for collinear neighbours); rows whose min_eig is
+ * not above eig_floor get zero coefficients. */
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const int64_t *idx, double h, double alpha, double eig_floor,
-                        double *coef, double *min_eig);
+                        int all_second, double *const *data, double *min_eig);
+
+/* The column indices of the derivative operators' CSR layout (each row's neighbours, then the
+ * row itself): cols[k + i] = idx[k], cols[ptr[i + 1] + i] = i. */
+void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+                          int32_t *cols);
 
 /* WLS Poisson rows (Tiwari & Kuhnert, section 4.1): unknowns [p, first and second derivatives]
  * (scaled by h), rows: the neighbours' Taylor rows (weights w_j), the Laplacian row

@@ -42,11 +42,22 @@ def test_compiled_derivative_stencils_match_reference(dim):
     x = _cloud(dim)
     h = 0.12 if dim == 2 else 0.3
     ptr, idx = compiled.neighbours(x, len(x), h)
-    c_coef, c_eig = compiled.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7)
-    r_coef, r_eig = reference.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7)
-    np.testing.assert_allclose(c_eig, r_eig, rtol=1e-8, atol=1e-13)
-    scale = np.abs(r_coef).max()
-    np.testing.assert_allclose(c_coef, r_coef, rtol=0, atol=1e-10 * scale)
+    for all_second in (False, True):
+        c_data, c_eig = compiled.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7, all_second)
+        r_data, r_eig = reference.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7, all_second)
+        n_ops = (dim + 1, 5 if dim == 2 else 9)[all_second]
+        assert len(c_data) == len(r_data) == n_ops
+        assert c_data[0].shape == r_data[0].shape == (len(idx) + len(x),)
+        np.testing.assert_allclose(c_eig, r_eig, rtol=1e-8, atol=1e-13)
+        for c_op, r_op in zip(c_data, r_data):
+            np.testing.assert_allclose(c_op, r_op, rtol=0, atol=1e-10 * np.abs(r_op).max())
+
+
+def test_compiled_operator_pattern_matches_reference():
+    x = _cloud(2)
+    ptr, idx = compiled.neighbours(x, 500, 0.1)
+    assert np.array_equal(compiled.operator_pattern(ptr, idx, 500),
+                          reference.operator_pattern(ptr, idx, 500))
 
 
 def test_compiled_poisson_rows_match_reference():

@@ -19,11 +19,11 @@ def _quadratic_gradient(x):
     return np.stack([2 + 1.4 * x[:, 0] - 1.3 * x[:, 1], -3 - 1.3 * x[:, 0] + 4.2 * x[:, 1]], axis=1)
 
 
-def _stencils_on(comm, cloud, rcb, h):
+def _stencils_on(comm, cloud, rcb, h, all_second=False):
     halo = Halo.build(comm, rcb, cloud.x, cloud.ids, h)
     x_local = np.concatenate([cloud.x, halo.ghost_x])
     nbrs = find_neighbours(x_local, len(cloud.x), h)
-    return derivative_stencils(x_local, nbrs, h, ids=cloud.ids), x_local
+    return derivative_stencils(x_local, nbrs, h, ids=cloud.ids, all_second=all_second), x_local
 
 
 @pytest.mark.parametrize("layout", ["random", "jittered"])
@@ -35,14 +35,16 @@ def test_operators_reproduce_quadratics(comm, layout):
         cloud, rcb = distributed_cloud(comm, "square", 41, jitter=0.3)
         h = 3.0 / 40
     ops, x_local = _stencils_on(comm, cloud, rcb, h)
+    full, _ = _stencils_on(comm, cloud, rcb, h, all_second=True)
     q = _quadratic(x_local)
     x = cloud.x
     errors = {
         "gradient": np.abs(ops.grad(q) - _quadratic_gradient(x)),
-        "xx": np.abs(ops.second["xx"] @ q - 1.4),
-        "xy": np.abs(ops.second["xy"] @ q + 1.3),
-        "yy": np.abs(ops.second["yy"] @ q - 4.2),
+        "xx": np.abs(full.second["xx"] @ q - 1.4),
+        "xy": np.abs(full.second["xy"] @ q + 1.3),
+        "yy": np.abs(full.second["yy"] @ q - 4.2),
         "laplacian": np.abs(ops.lap(q) - 5.6),
+        "laplacian of the second derivatives": np.abs(full.lap(q) - 5.6),
         "divergence": np.abs(ops.div(np.stack([q, 2 * q], axis=1))
                              - _quadratic_gradient(x) @ np.array([1.0, 2.0])),
     }

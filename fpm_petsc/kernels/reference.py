@@ -54,23 +54,48 @@ def _offsets(points, i, nbrs, h, alpha):
     return d, np.exp(-alpha * np.einsum("ij,ij->i", d, d))
 
 
-def wls_derivatives(points, ptr, idx, n_rows, h, alpha, eig_floor):
-    """(coef, min_eig): coef[k] = (w_j / sum w) A^{-1} m_j with A the normalised moment matrix."""
+def derivative_weights(dim, h, all_second):
+    """(n_ops, n_monomials) map from the fitted scaled unknowns to the output operators: the
+    gradient components, then the Laplacian or (all_second) each second derivative."""
+    nm = 5 if dim == 2 else 9
+    ops = np.zeros((nm if all_second else dim + 1, nm))
+    ops[np.arange(dim), np.arange(dim)] = 1.0 / h
+    if all_second:
+        ops[np.arange(dim, nm), np.arange(dim, nm)] = 1.0 / h ** 2
+    else:
+        ops[dim, [2, 4] if dim == 2 else [3, 6, 8]] = 1.0 / h ** 2
+    return ops
+
+
+def wls_derivatives(points, ptr, idx, n_rows, h, alpha, eig_floor, all_second=False):
+    """(data, min_eig): operator o's coefficient of neighbour entry k of row i at
+    data[o][k + i], the row's diagonal (minus their sum) at data[o][ptr[i + 1] + i]."""
     points = np.asarray(points, dtype=np.float64)
-    nm = 5 if points.shape[1] == 2 else 9
-    coef = np.zeros((len(idx), nm))
+    ops = derivative_weights(points.shape[1], h, all_second)
+    data = np.zeros((len(ops), len(idx) + n_rows))
     min_eig = np.zeros(n_rows)
     for i in range(n_rows):
-        rows = slice(ptr[i], ptr[i + 1])
         if ptr[i + 1] == ptr[i]:
             continue
-        d, w = _offsets(points, i, idx[rows], h, alpha)
+        d, w = _offsets(points, i, idx[ptr[i]:ptr[i + 1]], h, alpha)
         m = monomials(d)
         w = w / w.sum()
         inv, min_eig[i] = _pinv_sym((m * w[:, None]).T @ m, 1e-14)
         if min_eig[i] > eig_floor:
-            coef[rows] = w[:, None] * (m @ inv)
-    return coef, min_eig
+            coef = w[:, None] * (m @ inv @ ops.T)  # (neighbours, n_ops)
+            data[:, ptr[i] + i:ptr[i + 1] + i] = coef.T
+            data[:, ptr[i + 1] + i] = -coef.sum(axis=0)
+    return list(data), min_eig
+
+
+def operator_pattern(ptr, idx, n_rows):
+    """int32 column indices of the derivative operators' CSR layout: each row's neighbours,
+    then the row itself."""
+    rows = np.repeat(np.arange(n_rows), np.diff(ptr))
+    cols = np.empty(len(idx) + n_rows, dtype=np.int32)
+    cols[np.arange(len(idx)) + rows] = idx
+    cols[np.asarray(ptr[1:]) + np.arange(n_rows)] = np.arange(n_rows)
+    return cols
 
 
 def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind):
