@@ -34,11 +34,15 @@ $(STAMP): $(VENV)/.debs $(SOURCES)
 	@touch $@
 
 demo: install
-	$(MPIRUN) $(VENV)/bin/python scripts/demo_poisson.py --output out/demo
+	$(MPIRUN) $(PY) scripts/demo_poisson.py --output out/demo
+
+PYTEST := -m pytest -q --color=no -p no:cacheprovider tests
 
 test: install
-	$(PY) -m pytest -q tests
-	timeout 900 $(MPIRUN) $(VENV)/bin/python -m pytest -q -p no:cacheprovider tests
+	@echo "== tests on 1 rank"
+	$(PY) $(PYTEST)
+	@echo "== tests on 2 ranks"
+	timeout 900 $(MPIRUN) $(PY) $(PYTEST)
 
 bench: install
 	$(PY) scripts/bench_pressure.py --output out/bench

@@ -80,6 +80,12 @@ def worker(args):
             _, prepare_s = _timed(comm, lambda: solver.prepare(case.system))
             (p, info), solve_s = _timed(
                 comm, lambda: solver.solve(case.system, np.zeros(case.system.n_owned)))
+            if not info.converged and 0 < info.residual < 1:
+                # Sweeps slow down as they go, so this straight-line extrapolation in log
+                # residual is a lower estimate of the time to reach rtol.
+                extra["estimated_s"] = solve_s * np.log(args.rtol) / np.log(info.residual)
+            else:
+                extra.pop("estimated_s", None)
             record = dict(solver=name, ranks=comm.size, n=n, stencil_s=stencil_s,
                           assembly_s=rows_s + prepare_s, iterations=info.iterations,
                           solve_s=solve_s, residual=info.residual,
@@ -135,7 +141,8 @@ def _comparisons(records):
             text = f"{local['solve_s'] / r['solve_s']:.0f}x"
         else:
             text = (f"> {local['solve_s'] / r['solve_s']:.0f}x (local stopped at its budget with "
-                    f"residual {local['residual']:.1e})")
+                    f"residual {local['residual']:.1e}; extrapolated to the residual: at least "
+                    f"{local['estimated_s'] / r['solve_s']:.0f}x)")
         lines.append(f"| {n} | {ranks} | {text} |")
     lines += ["", "| N | Krylov solve 1 rank / 2 ranks | stencil build, compiled vs NumPy "
               "reference (1 rank) |", "| --- | --- | --- |"]
@@ -167,6 +174,8 @@ def _plot(records, path):
                 if open_marks:
                     ax.loglog([r["n"] for r in open_marks], [r["solve_s"] for r in open_marks],
                               "x", color="k", markersize=10)
+                    ax.loglog([r["n"] for r in open_marks], [r["estimated_s"] for r in open_marks],
+                              ":", marker=marker, fillstyle="none", color="k", alpha=0.5)
     for ranks, style in ((1, "-"), (2, "--")):
         rs = sorted((r for r in records if r["solver"] == "krylov" and r["ranks"] == ranks),
                     key=lambda r: r["n"])
@@ -175,7 +184,8 @@ def _plot(records, path):
                       color="grey", label=f"stencil build, {ranks} rank(s)")
     ax.set_xlabel("particles N")
     ax.set_ylabel("wall time [s]")
-    ax.set_title("WLS pressure solve to the same true residual (x: stopped at time budget)")
+    ax.set_title("WLS pressure solve to the same true residual\n"
+                 "(x: local stopped at its time budget; dotted: its extrapolated time)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

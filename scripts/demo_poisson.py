@@ -32,11 +32,14 @@ def _plot(directory):
     data = read_particles(os.path.join(directory, "particles.h5"))
     x = data["position"]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
-    panels = [(data["pressure_krylov"], "pressure (Krylov)", "viridis"),
-              (data["pressure_krylov"] - data["pressure_exact"], "error against exact", "coolwarm"),
-              (data["rank"], "owner rank", "tab10")]
-    for ax, (value, title, cmap) in zip(axes, panels):
-        art = ax.scatter(x[:, 0], x[:, 1], c=value, s=4, cmap=cmap)
+    error = data["pressure_krylov"] - data["pressure_exact"]
+    ranks = int(data["rank"].max()) + 1
+    panels = [(data["pressure_krylov"], "pressure (Krylov)", "viridis", None),
+              (error, "error against exact", "coolwarm", np.abs(error).max() * np.array([-1, 1])),
+              (data["rank"], "owner rank", plt.get_cmap("tab10", ranks), (-0.5, ranks - 0.5))]
+    for ax, (value, title, cmap, limits) in zip(axes, panels):
+        vmin, vmax = limits if limits is not None else (None, None)
+        art = ax.scatter(x[:, 0], x[:, 1], c=value, s=4, cmap=cmap, vmin=vmin, vmax=vmax)
         ax.set_aspect("equal")
         ax.set_title(title)
         fig.colorbar(art, ax=ax, shrink=0.8)
