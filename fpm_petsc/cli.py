@@ -1,4 +1,4 @@
-"""The command line: `fpm-petsc info` (and, as they land, the other commands).
+"""The command line: `fpm-petsc run SCENE`, `fpm-petsc check SCENE`, `fpm-petsc info`.
 
 Arguments that start with a single dash and are not the program's own go to the PETSc options
 database unchanged (-log_view, -fpm_pressure_ksp_type bcgs, ...). Only rank 0 prints.
@@ -17,7 +17,79 @@ def _parser():
     parser.add_argument("--version", action="version", version=f"fpm-petsc {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     commands.add_parser("info", help="versions of the program, PETSc, hypre, MPI and HDF5")
+    run = commands.add_parser("run", help="run a scene")
+    run.add_argument("scene", metavar="SCENE.toml")
+    run.add_argument("--output", help="output directory (default: the scene's)")
+    run.add_argument("--end-time", type=float, help="simulated time to stop at")
+    run.add_argument("--solver", choices=("local", "krylov"), help="pressure solver")
+    run.add_argument("--quiet", action="store_true", help="no progress lines")
+    check = commands.add_parser("check", help="validate a scene and print what would run")
+    check.add_argument("scene", metavar="SCENE.toml")
     return parser
+
+
+def _fail(comm, message):
+    """One line on stderr (rank 0), status 2: for bad input, never a traceback."""
+    if comm.rank == 0:
+        print(f"fpm-petsc: {message}", file=sys.stderr, flush=True)
+    return 2
+
+
+def run(comm, args):
+    """Run the scene; status 0 when it completed, 1 when it stopped early."""
+    from .scene import SceneError, load
+    from .simulation import Simulation
+
+    try:
+        scene = load(args.scene)
+        sim = Simulation(comm, scene, solver=args.solver, end_time=args.end_time,
+                         output=args.output, quiet=args.quiet)
+    except SceneError as error:
+        return _fail(comm, str(error))
+    if comm.rank == 0 and not args.quiet:
+        print(f"{scene.name}: {comm.size} rank(s), effects: {', '.join(sim.effects)}; "
+              f"output in {sim.output}", flush=True)
+    summary = sim.run()
+    if comm.rank == 0 and not args.quiet:
+        print(f"{summary['end']} after {summary['steps']} steps, t = {summary['time']:.6g}, "
+              f"{summary['wall_seconds']:.1f} s of wall time")
+        width = max(len(n) for n in summary["stages"]) if summary["stages"] else 0
+        for name, seconds in sorted(summary["stages"].items(), key=lambda kv: -kv[1]):
+            print(f"  {name:<{width}}  {seconds:8.2f} s  "
+                  f"{1e3 * seconds / max(summary['steps'], 1):8.2f} ms/step")
+    return 0 if summary["end"] == "completed" else 1
+
+
+def check(comm, args):
+    """Validate the scene and print its particles, effects and stages; no step is taken."""
+    from .scene import SceneError, load
+    from .simulation import Simulation
+
+    try:
+        scene = load(args.scene)
+        sim = Simulation(comm, scene, quiet=True)
+    except SceneError as error:
+        return _fail(comm, str(error))
+    from .geometry import FLUID, WALL
+
+    kinds = sim.state["kind"]
+    n_fluid = comm.allreduce(int((kinds == FLUID).sum()))
+    n_wall = comm.allreduce(int((kinds == WALL).sum()))
+    if comm.rank == 0:
+        print(f"scene      {scene.name} ({scene.path})")
+        print(f"particles  {n_fluid} fluid, {n_wall} wall; spacing "
+              f"{scene.particles['spacing']:g}, h {scene.particles['smoothing_length']:g}")
+        print(f"effects    {', '.join(sim.effects)}")
+        stages = ["move", "distribute", "neighbours"] + \
+            [e for e in ("free_surface", "surface_tension") if e in sim.effects] + ["stencils"] + \
+            [e for e in ("viscosity", "gravity") if e in sim.effects] + ["pressure", "correction"]
+        print(f"stages     {', '.join(stages)}")
+        print(f"pressure   {sim.solver_name}, rtol {scene.pressure['rtol']:g}")
+        print(f"first dt   {sim.time_step():.3g} s; end time {scene.scene['end_time']:g} s")
+        print(f"output     {sim.output}")
+    else:
+        sim.time_step()
+    return 0
 
 
 def _init_petsc(petsc_args):
@@ -52,9 +124,8 @@ def main(argv=None):
     _init_petsc(rest)
     from mpi4py import MPI
 
-    if args.command == "info":
-        return info(MPI.COMM_WORLD)
-    return 2
+    commands = {"info": lambda comm, _: info(comm), "run": run, "check": check}
+    return commands[args.command](MPI.COMM_WORLD, args)
 
 
 if __name__ == "__main__":

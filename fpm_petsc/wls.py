@@ -61,17 +61,19 @@ class DerivativeStencils:
 
 
 def derivative_stencils(x_local, neighbours, h, alpha=DEFAULT_ALPHA, ids=None,
-                        eig_floor=DEFAULT_EIG_FLOOR, all_second=False, backend="compiled"):
+                        eig_floor=DEFAULT_EIG_FLOOR, all_second=False, checked=None,
+                        backend="compiled"):
     """The WLS derivative operators of the owned particles (local; eq. 11 of the paper).
 
-    Raises DegenerateStencilError naming the particles whose neighbourhood is too small
-    (fewer neighbours than unknowns) or degenerate (e.g. collinear neighbours)."""
+    Raises DegenerateStencilError naming the particles (among the `checked` rows, a mask; all
+    by default) whose neighbourhood is too small (fewer neighbours than unknowns) or degenerate
+    (e.g. collinear neighbours)."""
     x_local = np.ascontiguousarray(x_local, dtype=np.float64)
     dim = x_local.shape[1]
     data, min_eig = kernels(backend).wls_derivatives(
         x_local, neighbours.ptr, neighbours.idx, neighbours.n_rows, float(h), float(alpha),
         float(eig_floor), bool(all_second))
-    _check_neighbourhoods(x_local, neighbours, min_eig, eig_floor, ids, dim)
+    _check_neighbourhoods(x_local, neighbours, min_eig, eig_floor, ids, dim, checked)
     n = neighbours.n_rows
     if len(x_local) >= 2 ** 31 - 1:
         raise ValueError("more than 2^31 local particles on one rank")
@@ -88,10 +90,11 @@ def derivative_stencils(x_local, neighbours, h, alpha=DEFAULT_ALPHA, ids=None,
                               min_eig=min_eig)
 
 
-def _check_neighbourhoods(x, neighbours, min_eig, eig_floor, ids, dim):
+def _check_neighbourhoods(x, neighbours, min_eig, eig_floor, ids, dim, checked):
     needed = 5 if dim == 2 else 9
     counts = neighbours.counts()
-    bad = np.flatnonzero(min_eig <= eig_floor)
+    bad = min_eig <= eig_floor
+    bad = np.flatnonzero(bad if checked is None else bad & checked)
     if not len(bad):
         return
     ids = np.arange(neighbours.n_rows) if ids is None else np.asarray(ids)

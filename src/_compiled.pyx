@@ -18,6 +18,9 @@ cdef extern from "fpm_kernels.h":
     int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                             const int64_t *idx, double h, double alpha, double eig_floor,
                             int all_second, double *const *data, double *min_eig) nogil
+    int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x,
+                         const int64_t *ptr, const int64_t *idx, const int8_t *role,
+                         const double *normal, double radius, int8_t *flag) nogil
     void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
                               int32_t *cols) nogil
     int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
@@ -168,3 +171,30 @@ def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, nor
                               &kind[0], &c[0], &cl[0], &cn[0])
     _check(err)
     return coef, c_lap, c_neu
+
+
+def free_surface(points, rows, ptr, idx, role, normal, double radius):
+    """int8 flags: 1 where the empty-circle test puts points[rows[r]] on the free surface.
+    Neighbours of row r: idx[ptr[r]:ptr[r+1]]; role per point: 1 blocks, 2 wall, 0 ignored."""
+    cdef double[:, ::1] x = _points(points)
+    rows_a = np.ascontiguousarray(rows, dtype=np.int64)
+    ptr, idx = _csr(ptr, idx, rows_a.shape[0], x.shape[0])
+    role_a = np.ascontiguousarray(role, dtype=np.int8)
+    normal_a = np.ascontiguousarray(normal, dtype=np.float64).reshape(x.shape[0], 2)
+    flag = np.zeros(rows_a.shape[0], dtype=np.int8)
+    if rows_a.shape[0] == 0:
+        return flag
+    if x.shape[1] != 2:
+        raise ValueError("the free-surface test is 2D")
+    cdef int64_t[::1] r = rows_a
+    cdef int64_t[::1] p = ptr
+    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef int8_t[::1] ro = role_a
+    cdef double[:, ::1] nr = normal_a
+    cdef int8_t[::1] f = flag
+    cdef int err
+    with nogil:
+        err = fpm_free_surface(r.shape[0], &r[0], &x[0, 0], &p[0], &j[0], &ro[0], &nr[0, 0],
+                               radius, &f[0])
+    _check(err)
+    return flag

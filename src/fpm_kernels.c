@@ -1,7 +1,11 @@
 /* Compiled kernels of fpm-petsc; see fpm_kernels.h for what each computes. */
 #include "fpm_kernels.h"
 
+#define _USE_MATH_DEFINES
 #include <math.h>
+#ifndef M_PI
+#define M_PI 3.14159265358979323846
+#endif
 #include <stdlib.h>
 #include <string.h>
 
@@ -414,5 +418,78 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
         }
     }
     scratch_free(&s);
+    return FPM_OK;
+}
+
+/* ------------------------------------------------------- free-surface test */
+
+typedef struct { double start, end; } Arc;
+
+static int arc_less(const void *a, const void *b) {
+    double d = ((const Arc *)a)->start - ((const Arc *)b)->start;
+    return (d > 0) - (d < 0);
+}
+
+/* 1 when the arcs [start, end] (radians, start in [0, 2 pi), end > start) leave a gap. */
+static int arcs_leave_gap(Arc *arcs, int64_t n) {
+    const double two_pi = 2.0 * M_PI;
+    double reach = 0.0;
+    for (int64_t k = 0; k < n; ++k) {
+        if (arcs[k].end - arcs[k].start >= two_pi) return 0;
+        if (arcs[k].end > two_pi && arcs[k].end - two_pi > reach) reach = arcs[k].end - two_pi;
+    }
+    qsort(arcs, (size_t)n, sizeof(Arc), arc_less);
+    for (int64_t k = 0; k < n; ++k) {
+        if (arcs[k].start > reach) return 1;
+        if (arcs[k].end > reach) reach = arcs[k].end;
+        if (reach >= two_pi) return 0;
+    }
+    return reach < two_pi;
+}
+
+int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const int64_t *ptr,
+                     const int64_t *idx, const int8_t *role, const double *normal,
+                     double radius, int8_t *flag) {
+    const double two_pi = 2.0 * M_PI;
+    int64_t cap = 64;
+    Arc *arcs = malloc((size_t)cap * sizeof(Arc));
+    if (!arcs) return FPM_ERR_NOMEM;
+    for (int64_t r = 0; r < n_rows; ++r) {
+        const int64_t i = rows[r];
+        int64_t n = 0;
+        for (int64_t k = ptr[r]; k < ptr[r + 1]; ++k) {
+            const int64_t j = idx[k];
+            double dx = x[2 * j] - x[2 * i], dy = x[2 * j + 1] - x[2 * i + 1];
+            double centre, half;
+            if (role[j] == 1) { /* a blocking particle: circles through x_i that contain x_j */
+                double d = sqrt(dx * dx + dy * dy);
+                if (d >= 2.0 * radius || d <= 1e-12 * radius) continue;
+                centre = atan2(dy, dx);
+                half = acos(d / (2.0 * radius));
+            } else if (role[j] == 2) { /* a wall: circles centred beyond its tangent line */
+                double nx = normal[2 * j], ny = normal[2 * j + 1];
+                double depth = dx * nx + dy * ny; /* distance of x_i from the wall line */
+                if (depth >= radius) continue;
+                double c = depth / radius;
+                centre = atan2(ny, nx);
+                half = c <= -1.0 ? M_PI : acos(c);
+            } else {
+                continue;
+            }
+            if (n == cap) {
+                cap *= 2;
+                Arc *grown = realloc(arcs, (size_t)cap * sizeof(Arc));
+                if (!grown) { free(arcs); return FPM_ERR_NOMEM; }
+                arcs = grown;
+            }
+            double start = fmod(centre - half, two_pi);
+            if (start < 0) start += two_pi;
+            arcs[n].start = start;
+            arcs[n].end = start + 2.0 * half;
+            ++n;
+        }
+        flag[r] = (int8_t)arcs_leave_gap(arcs, n);
+    }
+    free(arcs);
     return FPM_OK;
 }

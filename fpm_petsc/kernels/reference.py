@@ -125,3 +125,45 @@ def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind):
         c_lap[i] = inv[0] @ lap
         c_neu[i] = inv[0] @ neu
     return coef, c_lap, c_neu
+
+
+def free_surface(points, rows, ptr, idx, role, normal, radius):
+    """The empty-circle test, one row at a time: the directions u for which the circle centred
+    at x_i + radius u contains a blocking neighbour, or has its centre beyond a wall's tangent
+    line, are arcs;
+    x_i is on the free surface when they leave a gap."""
+    points = np.asarray(points, dtype=np.float64)
+    flag = np.zeros(len(rows), dtype=np.int8)
+    for r, i in enumerate(rows):
+        arcs = []
+        for j in idx[ptr[r]:ptr[r + 1]]:
+            d = points[j] - points[i]
+            if role[j] == 1:
+                dist = np.hypot(*d)
+                if dist >= 2 * radius or dist <= 1e-12 * radius:
+                    continue
+                centre, half = np.arctan2(d[1], d[0]), np.arccos(dist / (2 * radius))
+            elif role[j] == 2:
+                depth = d @ normal[j]
+                if depth >= radius:
+                    continue
+                centre = np.arctan2(normal[j][1], normal[j][0])
+                half = np.pi if depth / radius <= -1 else np.arccos(depth / radius)
+            else:
+                continue
+            start = (centre - half) % (2 * np.pi)
+            arcs.append((start, start + 2 * half))
+        flag[r] = _gap(arcs)
+    return flag
+
+
+def _gap(arcs):
+    """True when arcs (start in [0, 2 pi), end > start) leave part of the circle uncovered."""
+    if any(end - start >= 2 * np.pi for start, end in arcs):
+        return False
+    reach = max([end - 2 * np.pi for _, end in arcs if end > 2 * np.pi], default=0.0)
+    for start, end in sorted(arcs):
+        if start > reach:
+            return True
+        reach = max(reach, end)
+    return reach < 2 * np.pi

@@ -1,0 +1,71 @@
+"""The per-step rows of diagnostics.csv (SCENES.md), reduced over all ranks."""
+import numpy as np
+from mpi4py import MPI
+from scipy.spatial import Delaunay
+
+from .geometry import FLUID
+from .neighbours import find_neighbours
+from .parallel import Halo, global_max, global_min, global_sum
+
+COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
+           "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
+           "y_min", "y_max", "front_x", "volume", "pressure_iterations", "pressure_residual",
+           "fallback_rows", "wall_seconds")
+FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
+VOLUME_EDGE = 2.2  # Delaunay triangles with every edge below this many spacings count as fluid
+
+
+def measure(comm, state, decomposition, physics):
+    """The physical columns for the owned particles of all ranks (collective). Each fluid
+    particle carries the mass rho * spacing^2."""
+    fluid = state["kind"] == FLUID
+    x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
+    mass = physics.rho * physics.spacing ** 2
+    n = global_sum(comm, len(x))
+    momentum = global_sum(comm, mass * v.sum(axis=0) if len(v) else np.zeros(2))
+    centre = global_sum(comm, x.sum(axis=0) if len(x) else np.zeros(2)) / max(n, 1)
+    r = x - centre
+    row = {
+        "n_fluid": int(n),
+        "kinetic_energy": global_sum(comm, 0.5 * mass * (v * v).sum()),
+        "max_speed": global_max(comm, np.linalg.norm(v, axis=1), empty=0.0),
+        "mean_pressure": global_sum(comm, p.sum()) / max(n, 1),
+        "momentum_x": float(momentum[0]), "momentum_y": float(momentum[1]),
+        "angular_momentum": global_sum(comm, mass * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]).sum()),
+        "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
+        "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
+    }
+    front, volume = _front_and_volume(comm, state, decomposition, physics, fluid)
+    row.update(front_x=front, volume=volume)
+    return row
+
+
+def _front_and_volume(comm, state, decomposition, physics, fluid):
+    """front_x: the largest x of fluid particles with >= 5 fluid neighbours within h; volume:
+    the area of the Delaunay triangles of the fluid particles with all edges below 2.2
+    spacings, each triangle counted by the rank that owns its lowest-id corner."""
+    x, ids = state["x"][fluid], state["ids"][fluid]
+    halo = Halo.build(comm, decomposition, x, ids, physics.h)
+    x_l = np.concatenate([x, halo.ghost_x])
+    ids_l = np.concatenate([ids, halo.ghost_ids])
+    nbrs = find_neighbours(x_l, len(x), physics.h)
+    bulk = nbrs.counts() >= FRONT_NEIGHBOURS
+    front = global_max(comm, x[bulk, 0], empty=np.nan)
+    area = 0.0
+    if len(x_l) >= 3 and len(x):
+        try:
+            tri = Delaunay(x_l).simplices
+        except Exception:  # all points on a line: no area
+            tri = np.zeros((0, 3), dtype=np.int64)
+        corners = x_l[tri]
+        edges = np.stack([np.linalg.norm(corners[:, a] - corners[:, b], axis=1)
+                          for a, b in ((0, 1), (1, 2), (2, 0))], axis=1)
+        short = (edges < VOLUME_EDGE * physics.spacing).all(axis=1)
+        first = np.argmin(ids_l[tri], axis=1)
+        mine = tri[np.arange(len(tri)), first] < len(x)
+        keep = short & mine
+        a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]
+        area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                            - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])).sum()
+    halo.destroy()
+    return front, global_sum(comm, area)

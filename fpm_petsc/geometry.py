@@ -1,0 +1,236 @@
+"""Bodies, walls and boundaries -> the initial particles, each rank making only its share.
+
+Fluid bodies are filled with a lattice of the scene's spacing (kept exactly on a box's sides),
+jittered or stratified-random inside if asked, with particles placed along curved and polygonal
+outlines at about the spacing and the interior kept half a spacing inside them (DESIGN.md
+section 7: clipped lattices without boundary particles blew up). Fluid particles closer than
+0.9 spacings to a wall are left out: the first fluid layer sits a spacing from a wall. Walls are
+polylines with the fluid on their left; their particles carry the outward (into the wall) unit
+normal. Candidate k of body b gets the permanent id offset_b + k, the same on any rank count.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from .seeding import hashed_uniform
+
+FLUID, WALL, INFLOW, OUTFLOW = 0, 1, 2, 3
+KIND_NAMES = {FLUID: "fluid", WALL: "wall", INFLOW: "inflow", OUTFLOW: "outflow"}
+
+
+@dataclass
+class Particles:
+    """Per-particle arrays of one rank's share: position, velocity, kind, normal, permanent id."""
+
+    x: np.ndarray
+    v: np.ndarray
+    kind: np.ndarray
+    normal: np.ndarray
+    ids: np.ndarray
+
+    def arrays(self):
+        return {"x": self.x, "v": self.v, "kind": self.kind, "normal": self.normal, "ids": self.ids}
+
+    @classmethod
+    def concatenate(cls, parts):
+        return cls(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in
+                      ("x", "v", "kind", "normal", "ids")})
+
+
+def _share(count, rank, size):
+    return np.arange(count * rank // size, count * (rank + 1) // size, dtype=np.int64)
+
+
+def _polygon(body):
+    """Vertices (counter-clockwise) of a polygonal body, or None for box and disk."""
+    p = body.params
+    if body.shape == "polygon":
+        return np.array(p["vertices"], dtype=np.float64)
+    if body.shape == "regular_polygon":
+        angle = np.radians(p["rotation"]) + 2 * np.pi * np.arange(p["sides"]) / p["sides"]
+        return np.array(p["center"]) + p["circumradius"] * np.stack([np.cos(angle),
+                                                                     np.sin(angle)], axis=1)
+    if body.shape == "box":
+        (x0, y0), (x1, y1) = p["min"], p["max"]
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+    return None
+
+
+def _outline_points(body, dx):
+    """Points along the body's outline at about the spacing (vertices included)."""
+    if body.shape == "disk":
+        n = max(8, int(round(2 * np.pi * body.params["radius"] / dx)))
+        angle = 2 * np.pi * np.arange(n) / n
+        return np.array(body.params["center"]) + body.params["radius"] * np.stack(
+            [np.cos(angle), np.sin(angle)], axis=1)
+    vertices = _polygon(body)
+    points = []
+    for a, b in zip(vertices, np.roll(vertices, -1, axis=0)):
+        n = max(1, int(round(np.linalg.norm(b - a) / dx)))
+        t = np.arange(n)[:, None] / n
+        points.append(a + t * (b - a))
+    return np.concatenate(points)
+
+
+def _distance_inside(body, x):
+    """Signed distance of points to the body's outline: > 0 inside."""
+    if body.shape == "disk":
+        return body.params["radius"] - np.linalg.norm(x - np.array(body.params["center"]), axis=1)
+    vertices = _polygon(body)
+    inside = np.ones(len(x), dtype=bool)
+    distance = np.full(len(x), np.inf)
+    for a, b in zip(vertices, np.roll(vertices, -1, axis=0)):
+        edge = b - a
+        t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
+        distance = np.minimum(distance, np.linalg.norm(x - (a + t[:, None] * edge), axis=1))
+        inside &= (edge[0] * (x[:, 1] - a[1]) - edge[1] * (x[:, 0] - a[0])) >= 0  # convex test
+    if body.shape == "polygon":
+        inside = _winding_inside(vertices, x)
+    return np.where(inside, distance, -distance)
+
+
+def _winding_inside(vertices, x):
+    inside = np.zeros(len(x), dtype=bool)
+    for a, b in zip(vertices, np.roll(vertices, -1, axis=0)):
+        crosses = (a[1] > x[:, 1]) != (b[1] > x[:, 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_cross = a[0] + (x[:, 1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1])
+        inside ^= crosses & (x[:, 0] < x_cross)
+    return inside
+
+
+def _bounding_box(body):
+    if body.shape == "disk":
+        c, r = np.array(body.params["center"]), body.params["radius"]
+        return c - r, c + r
+    vertices = _polygon(body)
+    return vertices.min(axis=0), vertices.max(axis=0)
+
+
+def body_candidates(body, dx):
+    """(count, generator): the body's candidate count and a function index -> (x, keep) that
+    places candidates; the same on every rank."""
+    lo, hi = _bounding_box(body)
+    if body.shape == "box":
+        n = np.maximum(1, np.round((hi - lo) / dx).astype(np.int64))
+        step = (hi - lo) / n
+        count = int((n[0] + 1) * (n[1] + 1))
+
+        def place(k, layout, jitter, seed):
+            i, j = k % (n[0] + 1), k // (n[0] + 1)
+            x = lo + np.stack([i, j], axis=1) * step
+            inner = (i > 0) & (i < n[0]) & (j > 0) & (j < n[1])
+            x[inner] += _shift(k[inner], layout, jitter, seed, step)
+            return x, np.ones(len(k), dtype=bool)
+
+        return count, place
+    outline = _outline_points(body, dx)
+    n = np.floor((hi - lo) / dx).astype(np.int64) + 1
+    lattice = int(n[0] * n[1])
+
+    def place(k, layout, jitter, seed):
+        on_lattice = k < lattice
+        kl = k[on_lattice]
+        x = np.empty((len(k), 2))
+        x[on_lattice] = lo + dx * np.stack([kl % n[0], kl // n[0]], axis=1) + 0.5 * (
+            (hi - lo) - dx * (n - 1))
+        x[on_lattice] += _shift(kl, layout, jitter, seed, np.array([dx, dx]))
+        x[~on_lattice] = outline[k[~on_lattice] - lattice]
+        keep = np.ones(len(k), dtype=bool)
+        keep[on_lattice] = _distance_inside(body, x[on_lattice]) >= 0.5 * dx
+        return x, keep
+
+    return lattice + len(outline), place
+
+
+def _shift(k, layout, jitter, seed, step):
+    if layout == "lattice" or len(k) == 0:
+        return np.zeros((len(k), 2))
+    amplitude = jitter if layout == "jittered" else 0.5  # random: uniform in its cell
+    u = np.stack([hashed_uniform(seed, k, 0), hashed_uniform(seed, k, 1)], axis=1)
+    return amplitude * step * (2 * u - 1)
+
+
+def wall_points(wall, dx):
+    """(positions, outward unit normals) of the particles along a wall polyline."""
+    line = np.array(wall.polyline, dtype=np.float64)
+    points, normals = [], []
+    for s, (a, b) in enumerate(zip(line[:-1], line[1:])):
+        n = max(1, int(round(np.linalg.norm(b - a) / dx)))
+        last = s == len(line) - 2
+        t = np.arange(n + (1 if last else 0))[:, None] / n
+        points.append(a + t * (b - a))
+        tangent = (b - a) / np.linalg.norm(b - a)
+        normals.append(np.tile([tangent[1], -tangent[0]], (len(t), 1)))
+    points, normals = np.concatenate(points), np.concatenate(normals)
+    # At an interior vertex the normal is the mean of its two segments' normals.
+    closed = np.allclose(line[0], line[-1])
+    starts = np.cumsum([0] + [max(1, int(round(np.linalg.norm(b - a) / dx)))
+                              for a, b in zip(line[:-1], line[1:])])
+    for s in range(1, len(line) - 1):
+        v = starts[s]
+        normals[v] = normals[v - 1] + normals[v]
+    if closed:
+        normals[0] = normals[0] + normals[-1]
+        points, normals = points[:-1], normals[:-1]
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    return points, normals
+
+
+def distance_behind_walls(walls, x):
+    """For each point, the largest signed distance behind (outside) any wall segment it faces
+    within one segment's reach: > 0 means behind a wall. -inf where no wall is near."""
+    worst = np.full(len(x), -np.inf)
+    nearest = np.full(len(x), np.inf)
+    for wall in walls:
+        line = np.array(wall.polyline, dtype=np.float64)
+        for a, b in zip(line[:-1], line[1:]):
+            edge = b - a
+            t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
+            foot = a + t[:, None] * edge
+            distance = np.linalg.norm(x - foot, axis=1)
+            normal = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
+            side = (x - foot) @ normal
+            closer = distance < nearest - 1e-12
+            worst = np.where(closer, side, worst)
+            nearest = np.minimum(nearest, distance)
+    return worst, nearest
+
+
+def initial_particles(scene, rank=0, size=1):
+    """This rank's share of the scene's fluid and wall particles (local; the same particles,
+    with the same ids, for any number of ranks)."""
+    p = scene.particles
+    dx = p["spacing"]
+    parts, offset = [], 0
+    for body in scene.bodies:
+        count, place = body_candidates(body, dx)
+        k = _share(count, rank, size)
+        x, keep = place(k, p["layout"], p["jitter"], p["seed"] + offset)
+        if scene.walls:
+            _, near = distance_behind_walls(scene.walls, x)
+            keep &= near >= 0.9 * dx
+        x, k = x[keep], k[keep]
+        v = np.tile(np.array(body.velocity), (len(x), 1))
+        if body.angular_velocity:
+            centre = _centroid(body)
+            r = x - centre
+            v += body.angular_velocity * np.stack([-r[:, 1], r[:, 0]], axis=1)
+        parts.append(Particles(x=x, v=v, kind=np.full(len(x), FLUID, np.int8),
+                               normal=np.zeros_like(x), ids=offset + k))
+        offset += count
+    for wall in scene.walls:
+        points, normals = wall_points(wall, dx)
+        k = _share(len(points), rank, size)
+        parts.append(Particles(x=points[k], v=np.zeros((len(k), 2)),
+                               kind=np.full(len(k), WALL, np.int8), normal=normals[k],
+                               ids=offset + k))
+        offset += len(points)
+    return Particles.concatenate(parts)
+
+
+def _centroid(body):
+    if body.shape == "disk":
+        return np.array(body.params["center"])
+    vertices = _polygon(body)
+    return vertices.mean(axis=0)

@@ -1,0 +1,337 @@
+"""Scene files (TOML) -> frozen, validated settings. Every check and message lives here.
+
+The format is the public contract of SCENES.md. Each section declares its fields once (name,
+type, default, bounds, description); the reader, `fpm-petsc check` and the error messages come
+from those declarations. Every error is one line: "FILE: FIELD: what is wrong".
+"""
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class SceneError(ValueError):
+    """A scene that cannot run: the file, the field and what is wrong, in one line."""
+
+    def __init__(self, path, where, message):
+        self.path, self.where = path, where
+        super().__init__(f"{path}: {where}: {message}" if where else f"{path}: {message}")
+
+
+@dataclass(frozen=True)
+class Field:
+    """One setting: its TOML name, kind ("float", "int", "str", "bool", "vector", "table",
+    "points", "str_list"), default (None: required), bounds and allowed values."""
+
+    name: str
+    kind: str
+    default: object = None
+    low: float = None
+    high: float = None
+    low_open: bool = False
+    choices: tuple = None
+    help: str = ""
+    required: bool = False
+
+
+def _f(name, kind, default=None, help="", **kw):
+    return Field(name, kind, default, help=help, **kw)
+
+
+SECTIONS = {
+    "scene": [
+        _f("name", "str", required=True, help="name of the run"),
+        _f("dimension", "int", required=True, choices=(2,), help="2 (3 is reserved)"),
+        _f("end_time", "float", required=True, low=0.0, low_open=True, help="s of simulated time"),
+    ],
+    "fluid": [
+        _f("density", "float", 1.0, low=0.0, low_open=True, help="rho, kg/m^3"),
+        _f("viscosity", "float", 0.0, low=0.0, help="dynamic viscosity mu; 0 switches it off"),
+        _f("surface_tension", "float", 0.0, low=0.0, help="sigma, N/m; 0 switches it off"),
+        _f("gravity", "vector", (0.0, 0.0), help="m/s^2; absent or zero switches it off"),
+        _f("ambient_pressure", "float", 0.0, help="p0 on the free surface, Pa"),
+    ],
+    "particles": [
+        _f("spacing", "float", required=True, low=0.0, low_open=True, help="initial distance"),
+        _f("smoothing_length", "float", required=True, low=0.0, low_open=True,
+           help="h: neighbour radius of the WLS stencils"),
+        _f("layout", "str", "jittered", choices=("lattice", "jittered", "random")),
+        _f("seed", "int", 1, low=0, help="for jittered and random layouts"),
+        _f("jitter", "float", 0.2, low=0.0, high=0.45, help="jittered layout: shift / spacing"),
+        _f("alpha", "float", 6.0, low=0.0, low_open=True, help="Gaussian weight exp(-alpha r^2/h^2)"),
+        _f("surface_circle", "float", 0.75, low=0.5, high=1.0,
+           help="beta: empty-circle radius / h for free-surface detection"),
+        _f("detect_every", "int", 10, low=1, help="steps between full free-surface searches"),
+        _f("fallback_eigenvalue", "float", 2e-4, low=0.0,
+           help="below it a stencil falls back to a linear gradient and no Laplacian"),
+        _f("management", "bool", False, help="fill holes and merge crowded particles"),
+    ],
+    "pressure": [
+        _f("solver", "str", "krylov", choices=("krylov", "local")),
+        _f("rtol", "float", 1e-8, low=0.0, low_open=True, high=1.0),
+        _f("max_iterations", "int", 10000, low=1),
+        _f("stopping", "str", "residual", choices=("residual", "paper"),
+           help="local iteration: the true residual or the paper's change test"),
+        _f("petsc_options", "table", {}, help="options for the PETSc KSP (prefix fpm_pressure_)"),
+    ],
+    "time": [
+        _f("cfl", "float", 0.25, low=0.0, low_open=True, high=1.0, help="dt <= cfl h / max speed"),
+        _f("max_dt", "float", 1e-3, low=0.0, low_open=True),
+        _f("dt", "float", None, low=0.0, low_open=True, help="a fixed step (still checked)"),
+        _f("viscous_factor", "float", 0.5, low=0.0, low_open=True,
+           help="dt <= factor / (nu max |Laplacian diagonal|)"),
+        _f("capillary_factor", "float", 0.2, low=0.0, low_open=True,
+           help="dt <= factor sqrt(rho h^3 / (2 pi sigma))"),
+        _f("min_dt", "float", 1e-9, low=0.0, low_open=True, help="a run forced below it stops"),
+    ],
+    "output": [
+        _f("directory", "str", None, help="relative to the working directory"),
+        _f("every", "float", None, low=0.0, low_open=True, help="s between particle snapshots"),
+        _f("fields", "str_list", ("velocity", "pressure", "free_surface", "normal", "curvature")),
+    ],
+    "checkpoint": [
+        _f("every_steps", "int", None, low=1),
+        _f("every_minutes", "float", None, low=0.0, low_open=True),
+        _f("keep", "int", 3, low=1),
+    ],
+}
+
+BODY_FIELDS = {
+    "box": [_f("min", "vector", required=True), _f("max", "vector", required=True)],
+    "disk": [_f("center", "vector", required=True),
+             _f("radius", "float", required=True, low=0.0, low_open=True)],
+    "polygon": [_f("vertices", "points", required=True)],
+    "regular_polygon": [_f("center", "vector", required=True),
+                        _f("circumradius", "float", required=True, low=0.0, low_open=True),
+                        _f("sides", "int", required=True, low=3),
+                        _f("rotation", "float", 0.0, help="degrees")],
+}
+BODY_COMMON = [_f("shape", "str", required=True, choices=tuple(BODY_FIELDS)),
+               _f("velocity", "vector", (0.0, 0.0)),
+               _f("angular_velocity", "float", 0.0, help="rad/s about the body's centroid")]
+WALL_FIELDS = [_f("condition", "str", "no-slip", choices=("no-slip", "free-slip")),
+               _f("polyline", "points", required=True)]
+BOUNDARY_FIELDS = [_f("kind", "str", required=True, choices=("inflow", "outflow")),
+                   _f("polyline", "points", required=True),
+                   _f("velocity", "vector", None), _f("pressure", "float", None)]
+
+
+@dataclass(frozen=True)
+class Body:
+    shape: str
+    velocity: tuple
+    angular_velocity: float
+    params: dict
+
+
+@dataclass(frozen=True)
+class Wall:
+    condition: str
+    polyline: tuple
+
+
+@dataclass(frozen=True)
+class Boundary:
+    kind: str
+    polyline: tuple
+    velocity: tuple
+    pressure: float
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene. Sections are read-only dicts of their settings (section.name -> value)."""
+
+    path: str
+    scene: dict
+    fluid: dict
+    particles: dict
+    pressure: dict
+    time: dict
+    output: dict
+    checkpoint: dict
+    bodies: tuple = field(default_factory=tuple)
+    walls: tuple = field(default_factory=tuple)
+    boundaries: tuple = field(default_factory=tuple)
+
+    @property
+    def name(self):
+        return self.scene["name"]
+
+    def effects(self):
+        """The effects this scene calls for (SCENES.md table), in step order."""
+        out = []
+        if any(g != 0.0 for g in self.fluid["gravity"]):
+            out.append("gravity")
+        if self.fluid["viscosity"] > 0:
+            out.append("viscosity")
+        if self.fluid["surface_tension"] > 0:
+            out.append("surface_tension")
+        out.append("free_surface")  # open fluid: refined by the run when walls enclose it
+        if self.walls:
+            out.append("walls")
+        for kind in ("inflow", "outflow"):
+            if any(b.kind == kind for b in self.boundaries):
+                out.append(kind)
+        return out
+
+
+def _convert(path, where, spec, value):
+    kind = spec.kind
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SceneError(path, where, f"must be a number, not {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise SceneError(path, where, f"must be finite, not {value!r}")
+    elif kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SceneError(path, where, f"must be an integer, not {value!r}")
+    elif kind == "str":
+        if not isinstance(value, str):
+            raise SceneError(path, where, f"must be a string, not {value!r}")
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            raise SceneError(path, where, f"must be true or false, not {value!r}")
+    elif kind == "vector":
+        if (not isinstance(value, list) or len(value) != 2
+                or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in value)):
+            raise SceneError(path, where, f"must be a list of 2 numbers, not {value!r}")
+        if not all(math.isfinite(c) for c in value):
+            raise SceneError(path, where, "must have finite components")
+        value = tuple(float(c) for c in value)
+    elif kind == "points":
+        if not isinstance(value, list) or len(value) < 2:
+            raise SceneError(path, where, "must be a list of at least 2 points [x, y]")
+        points = []
+        for k, point in enumerate(value):
+            points.append(_convert(path, f"{where}[{k}]", Field(spec.name, "vector"), point))
+        value = tuple(points)
+    elif kind == "table":
+        if not isinstance(value, dict):
+            raise SceneError(path, where, "must be a table")
+        for key, item in value.items():
+            if not isinstance(item, (str, int, float, bool)):
+                raise SceneError(path, f"{where}.{key}", "must be a string, number or boolean")
+        value = dict(value)
+    elif kind == "str_list":
+        if not isinstance(value, list) or any(not isinstance(v, str) for v in value):
+            raise SceneError(path, where, "must be a list of strings")
+        value = tuple(value)
+    if spec.choices is not None and value not in spec.choices:
+        raise SceneError(path, where, f"must be one of {', '.join(map(repr, spec.choices))}, "
+                                      f"not {value!r}")
+    if spec.low is not None and (value < spec.low or (spec.low_open and value == spec.low)):
+        raise SceneError(path, where, f"must be {'>' if spec.low_open else '>='} {spec.low:g}, "
+                                      f"not {value!r}")
+    if spec.high is not None and value > spec.high:
+        raise SceneError(path, where, f"must be <= {spec.high:g}, not {value!r}")
+    return value
+
+
+def _table(path, where, specs, raw):
+    if not isinstance(raw, dict):
+        raise SceneError(path, where, "must be a table")
+    known = {s.name for s in specs}
+    for key in raw:
+        if key not in known:
+            raise SceneError(path, f"{where}.{key}" if where else key,
+                             f"unknown field (known: {', '.join(sorted(known))})")
+    out = {}
+    for spec in specs:
+        name = f"{where}.{spec.name}"
+        if spec.name in raw:
+            out[spec.name] = _convert(path, name, spec, raw[spec.name])
+        elif spec.required:
+            raise SceneError(path, name, "is required")
+        else:
+            out[spec.name] = spec.default
+    return out
+
+
+def _body(path, where, raw):
+    if not isinstance(raw, dict):
+        raise SceneError(path, where, "must be a table")
+    shape = _convert(path, f"{where}.shape", BODY_COMMON[0], raw.get("shape", None)) \
+        if "shape" in raw else None
+    if shape is None:
+        raise SceneError(path, f"{where}.shape", "is required")
+    values = _table(path, where, BODY_COMMON + BODY_FIELDS[shape], raw)
+    if shape == "box" and not all(lo < hi for lo, hi in zip(values["min"], values["max"])):
+        raise SceneError(path, f"{where}.max", "must exceed min in every direction "
+                                               "(an empty body)")
+    if shape == "polygon":
+        vertices = np.array(values["vertices"])
+        if len(vertices) < 3:
+            raise SceneError(path, f"{where}.vertices", "needs at least 3 vertices")
+        area = 0.5 * np.sum(vertices[:, 0] * np.roll(vertices[:, 1], -1)
+                            - np.roll(vertices[:, 0], -1) * vertices[:, 1])
+        if area <= 0:
+            raise SceneError(path, f"{where}.vertices",
+                             "must be counter-clockwise and enclose an area")
+    params = {k: v for k, v in values.items() if k not in ("shape", "velocity", "angular_velocity")}
+    return Body(shape=shape, velocity=values["velocity"],
+                angular_velocity=values["angular_velocity"], params=params)
+
+
+def _list_of_tables(path, name, raw):
+    if raw is None:
+        return []
+    if not isinstance(raw, list):
+        raise SceneError(path, name, "must be an array of tables ([[" + name + "]])")
+    return raw
+
+
+def parse(text, path="<scene>"):
+    """The Scene described by the TOML text (raises SceneError)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise SceneError(path, "", f"not valid TOML: {error}") from None
+    allowed = set(SECTIONS) | {"body", "wall", "boundary"}
+    for key in raw:
+        if key not in allowed:
+            raise SceneError(path, key, f"unknown section (known: {', '.join(sorted(allowed))})")
+    for section in ("scene", "particles"):
+        if section not in raw:
+            raise SceneError(path, section, "section is required")
+    sections = {name: _table(path, name, specs, raw.get(name, {}))
+                for name, specs in SECTIONS.items()}
+    bodies = [_body(path, f"body[{k}]", b) for k, b in enumerate(_list_of_tables(path, "body",
+                                                                              raw.get("body")))]
+    if not bodies:
+        raise SceneError(path, "body", "at least one [[body]] of fluid is required")
+    walls = [Wall(**_table(path, f"wall[{k}]", WALL_FIELDS, w))
+             for k, w in enumerate(_list_of_tables(path, "wall", raw.get("wall")))]
+    boundaries = []
+    for k, b in enumerate(_list_of_tables(path, "boundary", raw.get("boundary"))):
+        values = _table(path, f"boundary[{k}]", BOUNDARY_FIELDS, b)
+        if values["kind"] == "inflow" and values["velocity"] is None:
+            raise SceneError(path, f"boundary[{k}].velocity", "is required for an inflow")
+        if values["kind"] == "outflow" and values["pressure"] is None:
+            raise SceneError(path, f"boundary[{k}].pressure", "is required for an outflow")
+        boundaries.append(Boundary(**values))
+    particles = sections["particles"]
+    if particles["smoothing_length"] < 2.0 * particles["spacing"]:
+        raise SceneError(path, "particles.smoothing_length",
+                         f"h = {particles['smoothing_length']:g} is below 2 spacings "
+                         f"({2 * particles['spacing']:g}): too few neighbours for a "
+                         "second-order stencil")
+    if sections["output"]["directory"] is None:
+        sections["output"]["directory"] = os.path.join("out", sections["scene"]["name"])
+    if sections["output"]["every"] is None:
+        sections["output"]["every"] = sections["scene"]["end_time"] / 50
+    return Scene(path=path, bodies=tuple(bodies), walls=tuple(walls), boundaries=tuple(boundaries),
+                 **sections)
+
+
+def load(path):
+    """The Scene in the file at `path` (raises SceneError)."""
+    try:
+        with open(path, "rb") as f:
+            text = f.read().decode("utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise SceneError(path, "", f"cannot be read: {error}") from None
+    return parse(text, path)

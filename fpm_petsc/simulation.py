@@ -1,0 +1,255 @@
+"""A run: the scene's particles, the projection steps to the end time, and the outputs
+(diagnostics.csv, summary.json, particle snapshots). The numerical core below it knows nothing
+of files; this module is the only one in the time loop that writes any."""
+import csv
+import json
+import math
+import os
+import time
+
+import numpy as np
+from mpi4py import MPI
+
+from . import __version__
+from .diagnostics import COLUMNS, measure
+from .geometry import FLUID, WALL, _winding_inside, distance_behind_walls, initial_particles
+from .io import write_particles
+from .parallel import RCB, global_max, migrate
+from .pressure import make_solver
+from .scene import SceneError
+from .stepper import Physics, State, Stepper
+from .wls import DegenerateStencilError, derivative_stencils
+
+
+class RunStopped(RuntimeError):
+    """A run that went wrong: the reason goes into summary.json."""
+
+
+def physics_of(scene):
+    f, p = scene.fluid, scene.particles
+    no_slip = all(w.condition == "no-slip" for w in scene.walls)
+    return Physics(rho=f["density"], mu=f["viscosity"], sigma=f["surface_tension"],
+                   gravity=np.array(f["gravity"], dtype=np.float64), p0=f["ambient_pressure"],
+                   h=p["smoothing_length"], spacing=p["spacing"], alpha=p["alpha"],
+                   beta=p["surface_circle"], fallback_eigenvalue=p["fallback_eigenvalue"],
+                   no_slip=no_slip)
+
+
+def effects_of(comm, scene, state):
+    """The scene's effects; the free surface only where some fluid is not enclosed by a closed
+    wall (collective)."""
+    effects = scene.effects()
+    closed = [np.array(w.polyline) for w in scene.walls if np.allclose(w.polyline[0],
+                                                                       w.polyline[-1])]
+    if closed:
+        fluid = state["x"][state["kind"] == FLUID]
+        enclosed = np.zeros(len(fluid), dtype=bool)
+        for line in closed:
+            enclosed |= _winding_inside(line, fluid)
+        if comm.allreduce(bool(enclosed.all()), op=MPI.LAND):
+            effects.remove("free_surface")
+    return effects
+
+
+def initial_state(comm, scene):
+    """The scene's particles spread over comm by RCB, with its checks (collective)."""
+    part = initial_particles(scene, comm.rank, comm.size)
+    n = len(part.ids)
+    arrays = dict(part.arrays(), p=np.full(n, scene.fluid["ambient_pressure"]),
+                  free_surface=np.zeros(n, dtype=bool), curvature=np.zeros(n))
+    _check_bodies(comm, scene, arrays)
+    rcb = RCB.build(comm, arrays["x"])
+    return State(migrate(comm, rcb.owner(arrays["x"]), arrays)), rcb
+
+
+def _check_bodies(comm, scene, arrays):
+    fluid = arrays["kind"] == FLUID
+    count = comm.allreduce(int(fluid.sum()))
+    if count == 0:
+        raise SceneError(scene.path, "body", "the bodies hold no fluid particle (all lie within "
+                                             "0.9 spacings of a wall, or are too small)")
+    if scene.walls:
+        behind, _ = distance_behind_walls(scene.walls, arrays["x"][fluid])
+        worst = global_max(comm, behind, empty=-np.inf)
+        if worst > 0:
+            raise SceneError(scene.path, "body", f"fluid lies behind a wall (up to {worst:.3g} "
+                                                 "beyond it): bodies must be on the walls' "
+                                                 "fluid side (on the left walking along them)")
+
+
+class Simulation:
+    """The time loop over a scene (collective). Rank 0 writes the CSV, the summary and prints."""
+
+    def __init__(self, comm, scene, solver=None, end_time=None, output=None, quiet=False):
+        self.comm = comm
+        self.scene = scene
+        self.solver_name = solver or scene.pressure["solver"]
+        self.end_time = scene.scene["end_time"] if end_time is None else end_time
+        self.output = output or scene.output["directory"]
+        self.quiet = quiet
+        self.physics = physics_of(scene)
+        self.state, rcb = initial_state(comm, scene)
+        self.effects = effects_of(comm, scene, self.state)
+        pressure = scene.pressure
+        self.solver = make_solver(self.solver_name, comm, rtol=pressure["rtol"],
+                                  max_iterations=pressure["max_iterations"],
+                                  petsc_options=pressure["petsc_options"],
+                                  stopping=pressure["stopping"])
+        self.stepper = Stepper(comm, self.physics, self.effects, scene.walls, self.solver)
+        self.stepper.decomposition = rcb
+        self._check_stencils()
+
+    def _check_stencils(self):
+        """Every fluid particle must start with a full second-order neighbourhood (collective)."""
+        st = self.stepper
+        local = st._local_view(self.state)
+        fluid = self.state["kind"] == FLUID
+        try:
+            ops = derivative_stencils(local.x, local.neighbours, self.physics.h,
+                                      alpha=self.physics.alpha, ids=self.state["ids"],
+                                      checked=fluid)
+            message = None
+        except DegenerateStencilError as error:
+            message, ops = str(error), None
+        messages = [m for m in self.comm.allgather(message) if m]
+        local.halo.destroy()
+        if messages:
+            raise SceneError(self.scene.path, "particles", messages[0] + " (raise "
+                             "smoothing_length or lower spacing)")
+        diag = np.abs(ops.laplacian.diagonal()[fluid])
+        st.laplacian_diagonal = global_max(self.comm, diag, empty=0.0)
+
+    # -- time step ----------------------------------------------------------------------------
+
+    def time_step(self):
+        """min(cfl h / max speed, viscous, capillary, max_dt) or the fixed dt (collective)."""
+        ph, t = self.physics, self.scene.time
+        fluid = self.state["kind"] == FLUID
+        speed = global_max(self.comm, np.linalg.norm(self.state["v"][fluid], axis=1), empty=0.0)
+        limits = {"max_dt": t["max_dt"]}
+        if speed > 0:
+            limits["cfl"] = t["cfl"] * ph.h / speed
+        if "viscosity" in self.effects and self.stepper.laplacian_diagonal:
+            limits["viscous"] = t["viscous_factor"] * ph.rho / (ph.mu * self.stepper.laplacian_diagonal)
+        if "surface_tension" in self.effects:
+            limits["capillary"] = t["capillary_factor"] * math.sqrt(
+                ph.rho * ph.h ** 3 / (2 * math.pi * ph.sigma))
+        dt = min(limits.values())
+        if t["dt"] is not None:
+            dt = min(dt, t["dt"])
+        return dt
+
+    # -- the loop -----------------------------------------------------------------------------
+
+    def run(self):
+        """Step to the end time; returns the summary (collective)."""
+        comm = self.comm
+        if comm.rank == 0:
+            os.makedirs(os.path.join(self.output, "snapshots"), exist_ok=True)
+        comm.Barrier()
+        start = time.perf_counter()
+        writer = _CsvWriter(comm, os.path.join(self.output, "diagnostics.csv"))
+        every = self.scene.output["every"]
+        next_output, snapshot = 0.0, 0
+        end = "completed"
+        steps = 0
+        try:
+            while self.state.time < self.end_time - 1e-12 * self.end_time:
+                if self.state.time >= next_output - 1e-12:
+                    self._snapshot(snapshot)
+                    snapshot += 1
+                    next_output += every
+                dt = min(self.time_step(), self.end_time - self.state.time)
+                if dt < self.scene.time["min_dt"]:
+                    raise RunStopped(f"dt {dt:.3g} fell below time.min_dt at step "
+                                     f"{self.state.step}, t = {self.state.time:.6g}")
+                info = self.stepper.step(self.state, dt)
+                steps += 1
+                row = self._row(dt, info, time.perf_counter() - start)
+                writer.write(row)
+                self._check_health(row, info)
+                if not self.quiet and comm.rank == 0 and (
+                        self.state.time >= next_output - 1e-12 or steps == 1):
+                    print(f"step {row['step']:6d}  t {row['time']:.5g}  dt {dt:.3g}  "
+                          f"fluid {row['n_fluid']}  surface {row['n_free_surface']}  "
+                          f"p-its {row['pressure_iterations']}  res {row['pressure_residual']:.1e}"
+                          f"  max|v| {row['max_speed']:.3g}  wall {row['wall_seconds']:.1f} s",
+                          flush=True)
+            self._snapshot(snapshot)
+        except RunStopped as error:
+            end = str(error)
+        finally:
+            writer.close()
+        return self._summary(end, steps, time.perf_counter() - start)
+
+    def _row(self, dt, info, wall):
+        row = measure(self.comm, self.state, self.stepper.decomposition, self.physics)
+        row.update(step=self.state.step, time=self.state.time, dt=dt,
+                   n_free_surface=info.n_free_surface,
+                   pressure_iterations=info.pressure_iterations,
+                   pressure_residual=info.pressure_residual,
+                   fallback_rows=info.fallback_rows, wall_seconds=wall)
+        return row
+
+    def _check_health(self, row, info):
+        values = [row[c] for c in COLUMNS if c != "front_x"]
+        if not all(math.isfinite(float(v)) for v in values):
+            bad = [c for c in COLUMNS if c != "front_x" and not math.isfinite(float(row[c]))]
+            raise RunStopped(f"non-finite {', '.join(bad)} at step {row['step']}, "
+                             f"t = {row['time']:.6g}")
+        if not info.pressure_converged:
+            raise RunStopped(f"the pressure solver did not converge at step {row['step']}, "
+                             f"t = {row['time']:.6g} (residual {info.pressure_residual:.2e})")
+
+    def _snapshot(self, index):
+        s = self.state
+        fields = {"position": s["x"], "velocity": s["v"], "pressure": s["p"], "kind": s["kind"],
+                  "free_surface": s["free_surface"].astype(np.int8), "normal": s["normal"],
+                  "curvature": s["curvature"], "id": s["ids"],
+                  "rank": np.full(s.n, self.comm.rank, np.int32)}
+        write_particles(self.comm, os.path.join(self.output, "snapshots",
+                                                f"particles_{index:05d}.h5"),
+                        fields, attributes={"time": s.time, "step": s.step})
+
+    def _summary(self, end, steps, wall):
+        from .versions import petsc_version
+
+        comm = self.comm
+        kinds = self.state["kind"]
+        summary = {
+            "scene": self.scene.name, "ranks": comm.size,
+            "particles": {"fluid": comm.allreduce(int((kinds == FLUID).sum())),
+                          "wall": comm.allreduce(int((kinds == WALL).sum()))},
+            "steps": steps, "time": self.state.time,
+            "solver": {"name": self.solver_name, "rtol": self.scene.pressure["rtol"],
+                       "max_iterations": self.scene.pressure["max_iterations"],
+                       "petsc_options": self.scene.pressure["petsc_options"]},
+            "effects": list(self.effects),
+            "stages": self.stepper.timers.totals(comm),
+            "wall_seconds": comm.allreduce(wall, op=MPI.MAX),
+            "versions": {"fpm-petsc": __version__, "PETSc": petsc_version()},
+            "end": end,
+        }
+        if comm.rank == 0:
+            with open(os.path.join(self.output, "summary.json"), "w") as f:
+                json.dump(summary, f, indent=1)
+        return summary
+
+
+class _CsvWriter:
+    """diagnostics.csv, written by rank 0 one row per step."""
+
+    def __init__(self, comm, path):
+        self.file = open(path, "w", newline="") if comm.rank == 0 else None
+        if self.file:
+            self.writer = csv.DictWriter(self.file, fieldnames=COLUMNS, extrasaction="ignore")
+            self.writer.writeheader()
+
+    def write(self, row):
+        if self.file:
+            self.writer.writerow({k: (f"{v:.12g}" if isinstance(v, float) else v)
+                                  for k, v in row.items()})
+
+    def close(self):
+        if self.file:
+            self.file.close()

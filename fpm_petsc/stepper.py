@@ -1,0 +1,376 @@
+"""The projection step (Chorin; Tiwari & Kuhnert eqs. 6-10), composed from the scene's effects.
+
+    move x += dt v -> distribute -> ghosts, neighbours -> free surface, normals, curvature ->
+    stencils -> v* = v + dt (nu Lap v + g) -> Lap p = rho div v* / dt with dp/dn on walls and
+    p = p0 + sigma kappa + 2 mu n.grad(v*).n on the free surface -> v = v* - dt grad p / rho
+
+Only the effects the scene calls for become stages; an absent effect computes nothing. Each
+stage is timed (wall seconds, slowest rank) and is a PETSc log stage for -log_view.
+"""
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from .geometry import FLUID, WALL, distance_behind_walls
+from .neighbours import Neighbours, find_neighbours
+from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
+from .pressure import PoissonSystem
+from .surface import curvature, detect, moment_normals
+from .wls import DIRICHLET, INTERIOR, NEUMANN, derivative_stencils, poisson_rows
+
+STATE_FIELDS = ("x", "v", "p", "kind", "normal", "ids", "free_surface", "curvature")
+MIN_FLUID_NEIGHBOURS_OF_WALL = 3  # a wall particle with fewer takes no part in the step
+
+
+@dataclass
+class State:
+    """The owned particles of one rank (arrays named as STATE_FIELDS) and the time."""
+
+    arrays: dict
+    time: float = 0.0
+    step: int = 0
+
+    def __getitem__(self, name):
+        return self.arrays[name]
+
+    @property
+    def n(self):
+        return len(self.arrays["ids"])
+
+
+class StageTimers:
+    """Wall seconds per stage (as this rank saw them) and a PETSc log stage for each."""
+
+    def __init__(self):
+        self.seconds = {}
+        self._petsc = {}
+
+    def __call__(self, name):
+        return _Stage(self, name)
+
+    def totals(self, comm):
+        """Seconds per stage on the slowest rank (collective)."""
+        names = sorted(comm.allreduce(set(self.seconds), op=MPI.BOR) if comm.size > 1
+                       else self.seconds)
+        return {n: comm.allreduce(self.seconds.get(n, 0.0), op=MPI.MAX) for n in names}
+
+
+class _Stage:
+    def __init__(self, timers, name):
+        self.timers, self.name = timers, name
+
+    def __enter__(self):
+        stage = self.timers._petsc.get(self.name)
+        if stage is None:
+            stage = self.timers._petsc[self.name] = PETSc.Log.Stage(self.name)
+        stage.push()
+        self.start = time.perf_counter()
+
+    def __exit__(self, *exc):
+        self.timers.seconds[self.name] = self.timers.seconds.get(self.name, 0.0) + \
+            time.perf_counter() - self.start
+        self.timers._petsc[self.name].pop()
+
+
+@dataclass
+class StepInfo:
+    """What a step reports to the diagnostics."""
+
+    pressure_iterations: int = 0
+    pressure_residual: float = 0.0
+    pressure_converged: bool = True
+    n_free_surface: int = 0
+    fallback_rows: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Physics:
+    """The scene's physical settings, as the step needs them."""
+
+    rho: float
+    mu: float
+    sigma: float
+    gravity: np.ndarray
+    p0: float
+    h: float
+    spacing: float
+    alpha: float
+    beta: float
+    fallback_eigenvalue: float
+    no_slip: bool
+
+
+class Stepper:
+    """One projection step at a time over the owned particles of this rank (collective)."""
+
+    def __init__(self, comm, physics, effects, walls, solver):
+        self.comm = comm
+        self.physics = physics
+        self.effects = tuple(effects)
+        self.walls = walls
+        self.solver = solver
+        self.timers = StageTimers()
+        self.decomposition = None
+        self.laplacian_diagonal = None  # largest |L_ii| of the last step (viscous dt limit)
+
+    def has(self, effect):
+        return effect in self.effects
+
+    # -- the step -----------------------------------------------------------------------------
+
+    def step(self, state, dt):
+        """Advance `state` by dt in place; returns the StepInfo (collective)."""
+        ph = self.physics
+        with self.timers("move"):
+            self._move(state, dt)
+        with self.timers("distribute"):
+            self._distribute(state)
+        with self.timers("neighbours"):
+            local = self._local_view(state)
+        info = StepInfo()
+        if self.has("free_surface"):
+            with self.timers("free_surface"):
+                self._free_surface(state, local)
+        if self.has("surface_tension"):
+            with self.timers("surface_tension"):
+                self._curvature(state, local)
+        with self.timers("stencils"):
+            ops, info.fallback_rows = self._stencils(local)
+        fluid = state["kind"] == FLUID
+        v_star = state["v"].copy()
+        if self.has("viscosity"):
+            with self.timers("viscosity"):
+                v_wall = self._wall_velocity_for_viscosity(state, local)
+                v_star[fluid] += dt * ph.mu / ph.rho * ops.lap(v_wall)[fluid]
+        if self.has("gravity"):
+            with self.timers("gravity"):
+                v_star[fluid] += dt * ph.gravity
+        with self.timers("pressure"):
+            p, solve = self._pressure(state, local, ops, v_star, dt)
+        with self.timers("correction"):
+            grad_p = ops.grad(local.halo.extend(p))
+            state.arrays["v"] = np.where(fluid[:, None], v_star - dt / ph.rho * grad_p, 0.0)
+            state.arrays["p"] = p
+        local.halo.destroy()
+        info.pressure_iterations, info.pressure_residual = solve.iterations, solve.residual
+        info.pressure_converged = solve.converged
+        info.n_free_surface = int(self.comm.allreduce(int(state["free_surface"].sum())))
+        state.time += dt
+        state.step += 1
+        return info
+
+    def _move(self, state, dt):
+        """x^{n+1} = x^n + dt v^n for fluid particles; none ends closer than a quarter spacing to
+        a wall or behind it (pushed back along the wall normal, normal velocity removed)."""
+        fluid = state["kind"] == FLUID
+        x, v = state["x"], state["v"]
+        x[fluid] += dt * v[fluid]
+        if not self.walls or not fluid.any():
+            return
+        idx = np.flatnonzero(fluid)
+        behind, normal = _wall_side(self.walls, x[idx])
+        limit = -0.25 * self.physics.spacing
+        push = behind > limit
+        if push.any():
+            k = idx[push]
+            x[k] -= (behind[push] - limit)[:, None] * normal[push]
+            vn = np.einsum("ij,ij->i", v[k], normal[push])
+            v[k] -= np.maximum(vn, 0.0)[:, None] * normal[push]
+
+    def _distribute(self, state):
+        if self.decomposition is None or needs_rebalance(self.comm, state.n):
+            self.decomposition = RCB.build(self.comm, state["x"])
+        state.arrays = migrate(self.comm, self.decomposition.owner(state["x"]), state.arrays)
+
+    def _local_view(self, state):
+        """Halo, local (owned + ghost) arrays and the neighbour lists of the active particles."""
+        ph = self.physics
+        halo = Halo.build(self.comm, self.decomposition, state["x"], state["ids"], ph.h)
+        x_l = np.concatenate([state["x"], halo.ghost_x])
+        kind_l = halo.extend(state["kind"])
+        nbrs = find_neighbours(x_l, state.n, ph.h)
+        fluid_l = kind_l == FLUID
+        counts = np.bincount(nbrs.rows()[fluid_l[nbrs.idx]], minlength=state.n)
+        active = (state["kind"] == FLUID) | (counts >= MIN_FLUID_NEIGHBOURS_OF_WALL)
+        active_l = halo.extend(active)
+        keep = active_l[nbrs.idx]
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(nbrs.rows()[keep], minlength=state.n))])
+        nbrs = Neighbours(ptr=ptr.astype(np.int64), idx=nbrs.idx[keep], radius=ph.h)
+        return LocalView(halo=halo, x=x_l, kind=kind_l, normal=halo.extend(state["normal"]),
+                         neighbours=nbrs, active=active, fluid_l=fluid_l)
+
+    def _free_surface(self, state, local):
+        """Flags and outward normals of the owned fluid particles on the free surface."""
+        ph = self.physics
+        fluid = np.flatnonzero(state["kind"] == FLUID)
+        flags = detect(local.x, fluid, local.fluid_l, local.kind == WALL, local.normal,
+                       ph.beta * ph.h)
+        surface = np.zeros(state.n, dtype=bool)
+        surface[fluid[flags]] = True
+        normals = moment_normals(local.x, local.neighbours, local.fluid_l, ph.h, ph.alpha)
+        state.arrays["free_surface"] = surface
+        state.arrays["normal"] = np.where(surface[:, None], normals,
+                                          np.where((state["kind"] == FLUID)[:, None], 0.0,
+                                                   state["normal"]))
+
+    def _curvature(self, state, local):
+        surface_l = local.halo.extend(state["free_surface"])
+        normal_l = local.halo.extend(state["normal"])
+        kappa, normal = curvature(local.x, local.neighbours, surface_l, normal_l, self.physics.h,
+                                  self.physics.alpha)
+        surface = state["free_surface"]
+        state.arrays["curvature"] = np.where(surface, kappa, 0.0)
+        state.arrays["normal"] = np.where(surface[:, None], normal, state["normal"])
+
+    def _stencils(self, local):
+        """Derivative operators with the robust fallback (DESIGN.md section 7): rows whose
+        normalised moment matrix has its smallest eigenvalue below the fallback threshold get a
+        linear gradient and no Laplacian (no gradient either where even that is degenerate)."""
+        ph = self.physics
+        ops = derivative_stencils(local.x, local.neighbours, ph.h, alpha=ph.alpha, eig_floor=-1.0)
+        weak = np.flatnonzero((ops.min_eig < ph.fallback_eigenvalue) & local.active)
+        dead = np.flatnonzero(~local.active)
+        _linear_fallback(ops, local, weak, ph)
+        _zero_rows(ops, local.neighbours, dead)
+        diag = np.abs(ops.laplacian.diagonal()[local.active & (local.kind[:len(local.active)] == FLUID)])
+        self.laplacian_diagonal = global_max(self.comm, diag, empty=0.0)
+        return ops, int(self.comm.allreduce(len(weak)))
+
+    def _wall_velocity_for_viscosity(self, state, local):
+        """Local velocities for the viscous term: no-slip walls at rest, free-slip walls with the
+        tangential velocity of the fluid beside them."""
+        v = np.where((state["kind"] == FLUID)[:, None], state["v"], 0.0)
+        if not self.physics.no_slip:
+            v = self._walls_follow_fluid(state, local, v, normal_part=None)
+        return local.halo.extend(v)
+
+    def _walls_follow_fluid(self, state, local, v_owned, normal_part):
+        """Owned velocities with each wall particle given the tangential part of the weighted
+        mean of its fluid neighbours' v_owned, plus `normal_part` (per wall) along its normal."""
+        ph = self.physics
+        v_l = local.halo.extend(v_owned)
+        nbrs = local.neighbours
+        rows = nbrs.rows()
+        fluid_entry = local.fluid_l[nbrs.idx]
+        d = local.x[nbrs.idx] - local.x[rows]
+        w = np.exp(-ph.alpha * (d * d).sum(axis=1) / ph.h ** 2) * fluid_entry
+        total = np.bincount(rows, weights=w, minlength=state.n)
+        mean = np.stack([np.bincount(rows, weights=w * v_l[nbrs.idx, a], minlength=state.n)
+                         for a in range(2)], axis=1) / np.maximum(total, 1e-300)[:, None]
+        walls = state["kind"] == WALL
+        n = state["normal"]
+        tangential = mean - np.einsum("ij,ij->i", mean, n)[:, None] * n
+        out = v_owned.copy()
+        out[walls] = tangential[walls]
+        if normal_part is not None:
+            out[walls] += normal_part[walls, None] * n[walls]
+        return out
+
+    def _covered(self, state, local):
+        """Owned particles with at least one fluid neighbour that is not on the free surface."""
+        bulk_l = local.fluid_l & ~local.halo.extend(state["free_surface"])
+        nbrs = local.neighbours
+        return np.bincount(nbrs.rows(), weights=bulk_l[nbrs.idx], minlength=state.n) > 0
+
+    def _pressure(self, state, local, ops, v_star, dt):
+        """Solve Lap p = rho div v* / dt; walls: dp/dn = (rho / dt) v*.n with v*.n = dt g.n;
+        free surface: p = p0 + sigma kappa + 2 mu n.grad(v*).n."""
+        ph = self.physics
+        kind = state["kind"]
+        fluid, walls = kind == FLUID, kind == WALL
+        g_normal = state["normal"] @ ph.gravity if self.has("gravity") else np.zeros(state.n)
+        v_div = self._walls_follow_fluid(state, local, v_star, normal_part=dt * g_normal) \
+            if walls.any() else v_star
+        v_div_l = local.halo.extend(v_div)
+        source = ph.rho / dt * ops.div(v_div_l)
+        row_kind = np.full(state.n, INTERIOR, dtype=np.int8)
+        row_kind[walls & local.active] = NEUMANN
+        # Walls not covered by bulk fluid (only free-surface neighbours, e.g. the floor ahead of
+        # a front) must not act as pressure sources: they take p0 (DESIGN.md section 7).
+        row_kind[walls & ~self._covered(state, local)] = DIRICHLET
+        row_kind[state["free_surface"] | ~local.active] = DIRICHLET
+        dirichlet = np.full(state.n, ph.p0)
+        surface = state["free_surface"]
+        if self.has("surface_tension"):
+            dirichlet[surface] += ph.sigma * state["curvature"][surface]
+        if self.has("viscosity") and surface.any():
+            n = state["normal"][surface]
+            grad = [g[surface] @ v_div_l for g in ops.gradient]  # d v / d x_a
+            dirichlet[surface] += 2 * ph.mu * _normal_strain(grad, n)
+        rows = poisson_rows(local.x, local.neighbours, ph.h, row_kind, state["normal"],
+                            alpha=ph.alpha)
+        rhs = rows.rhs(source, ph.rho * g_normal, dirichlet)
+        system = PoissonSystem(coupling=rows.coupling, rhs=rhs, halo=local.halo)
+        self.solver.prepare(system)
+        return self.solver.solve(system, state["p"])
+
+
+@dataclass
+class LocalView:
+    """One step's view of the particles: halo, local arrays, neighbours of the active ones."""
+
+    halo: Halo
+    x: np.ndarray
+    kind: np.ndarray
+    normal: np.ndarray
+    neighbours: Neighbours
+    active: np.ndarray
+    fluid_l: np.ndarray
+
+
+def _normal_strain(grad, n):
+    """n . (grad v) . n for grad[a][i] = d v / d x_a at particle i."""
+    # (grad v)_{ba} = d v_b / d x_a; n_b (d v_b / d x_a) n_a
+    return sum(n[:, a] * (grad[a] * n).sum(axis=1) for a in range(len(grad)))
+
+
+def _wall_side(walls, x):
+    """(signed distance behind the nearest wall segment, that segment's outward normal)."""
+    behind, _ = distance_behind_walls(walls, x)
+    best = np.full(len(x), np.inf)
+    normal = np.zeros_like(x)
+    for wall in walls:
+        line = np.array(wall.polyline, dtype=np.float64)
+        for a, b in zip(line[:-1], line[1:]):
+            edge = b - a
+            t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
+            dist = np.linalg.norm(x - (a + t[:, None] * edge), axis=1)
+            closer = dist < best - 1e-12
+            normal[closer] = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
+            best = np.minimum(best, dist)
+    return behind, normal
+
+
+def _row_slices(neighbours, rows):
+    for i in rows:
+        yield i, slice(neighbours.ptr[i] + i, neighbours.ptr[i + 1] + i), neighbours.ptr[i + 1] + i
+
+
+def _zero_rows(ops, neighbours, rows):
+    for i, entries, diag in _row_slices(neighbours, rows):
+        for m in ops.gradient + [ops.laplacian]:
+            m.data[entries] = 0.0
+            m.data[diag] = 0.0
+
+
+def _linear_fallback(ops, local, rows, ph):
+    """Replace the rows' gradient by a weighted linear fit and drop their Laplacian."""
+    nbrs = local.neighbours
+    for i, entries, diag in _row_slices(nbrs, rows):
+        j = nbrs.idx[nbrs.ptr[i]:nbrs.ptr[i + 1]]
+        d = (local.x[j] - local.x[i]) / ph.h
+        w = np.exp(-ph.alpha * (d * d).sum(axis=1))
+        a = (d * w[:, None]).T @ d / max(w.sum(), 1e-300)
+        ev = np.linalg.eigvalsh(a) if len(j) else np.zeros(2)
+        coef = np.zeros((len(j), 2))
+        if len(j) and ev[0] > ph.fallback_eigenvalue:
+            coef = (w[:, None] * d) @ np.linalg.inv(a) / (w.sum() * ph.h)
+        for axis, m in enumerate(ops.gradient):
+            m.data[entries] = coef[:, axis]
+            m.data[diag] = -coef[:, axis].sum()
+        ops.laplacian.data[entries] = 0.0
+        ops.laplacian.data[diag] = 0.0
