@@ -42,7 +42,7 @@ test: install
 	@echo "== tests on 1 rank"
 	$(PY) $(PYTEST)
 	@echo "== tests on 2 ranks"
-	timeout 900 $(MPIRUN) $(PY) $(PYTEST)
+	timeout 900 $(MPIRUN) $(PY) $(PYTEST) -m "not serial"
 
 bench: install
 	$(PY) scripts/bench_pressure.py --output out/bench

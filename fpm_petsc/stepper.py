@@ -15,6 +15,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from .geometry import FLUID, WALL, distance_behind_walls
+from .kernels.reference import weight
 from .neighbours import Neighbours, find_neighbours
 from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
 from .pressure import PoissonSystem
@@ -189,7 +190,9 @@ class Stepper:
     def _local_view(self, state):
         """Halo, local (owned + ghost) arrays and the neighbour lists of the active particles."""
         ph = self.physics
-        halo = Halo.build(self.comm, self.decomposition, state["x"], state["ids"], ph.h)
+        # The empty-circle test looks 2 beta h far, the stencils h.
+        width = max(ph.h, 2 * ph.beta * ph.h) if self.has("free_surface") else ph.h
+        halo = Halo.build(self.comm, self.decomposition, state["x"], state["ids"], width)
         x_l = np.concatenate([state["x"], halo.ghost_x])
         kind_l = halo.extend(state["kind"])
         nbrs = find_neighbours(x_l, state.n, ph.h)
@@ -257,7 +260,7 @@ class Stepper:
         rows = nbrs.rows()
         fluid_entry = local.fluid_l[nbrs.idx]
         d = local.x[nbrs.idx] - local.x[rows]
-        w = np.exp(-ph.alpha * (d * d).sum(axis=1) / ph.h ** 2) * fluid_entry
+        w = weight((d * d).sum(axis=1) / ph.h ** 2, ph.alpha) * fluid_entry
         total = np.bincount(rows, weights=w, minlength=state.n)
         mean = np.stack([np.bincount(rows, weights=w * v_l[nbrs.idx, a], minlength=state.n)
                          for a in range(2)], axis=1) / np.maximum(total, 1e-300)[:, None]
@@ -363,7 +366,7 @@ def _linear_fallback(ops, local, rows, ph):
     for i, entries, diag in _row_slices(nbrs, rows):
         j = nbrs.idx[nbrs.ptr[i]:nbrs.ptr[i + 1]]
         d = (local.x[j] - local.x[i]) / ph.h
-        w = np.exp(-ph.alpha * (d * d).sum(axis=1))
+        w = weight((d * d).sum(axis=1), ph.alpha)
         a = (d * w[:, None]).T @ d / max(w.sum(), 1e-300)
         ev = np.linalg.eigvalsh(a) if len(j) else np.zeros(2)
         coef = np.zeros((len(j), 2))

@@ -6,6 +6,7 @@ rest p_inside - p0 = sigma kappa.
 import numpy as np
 
 from .kernels import get as kernels
+from .kernels.reference import weight
 
 
 def detect(x_local, rows, blocks, walls, wall_normal, radius, backend="compiled"):
@@ -27,7 +28,7 @@ def moment_normals(x_local, neighbours, fluid_local, h, alpha=6.0):
     rows = neighbours.rows()
     keep = fluid_local[neighbours.idx]
     d = x_local[neighbours.idx[keep]] - x_local[rows[keep]]
-    w = np.exp(-alpha * (d * d).sum(axis=1) / h ** 2)
+    w = weight((d * d).sum(axis=1) / h ** 2, alpha)
     m = np.zeros((neighbours.n_rows, x_local.shape[1]))
     np.add.at(m, rows[keep], -w[:, None] * d)
     length = np.linalg.norm(m, axis=1)
@@ -63,7 +64,7 @@ def curvature(x_local, neighbours, surface_local, normal_local, h, alpha=6.0):
         if len(j) < 3:
             continue
         d = np.concatenate([[np.zeros(2)], (x_local[j] - x_local[i]) / h])
-        w = np.exp(-alpha * (d * d).sum(axis=1))
+        w = np.maximum(weight((d * d).sum(axis=1), alpha), 1e-3)  # the centre weighs 1
         k, gradient = circle_fit(d, w)
         # Orient: the fitted normal points out of the fluid like the moment normal; kappa > 0
         # where the circle's centre lies inside the fluid (a convex surface).

@@ -85,9 +85,12 @@ static int scan_cells(const CellList *g, const double *pts, const double *q, dou
                       int64_t self, int64_t **idx, int64_t *len, int64_t *cap) {
     int dim = g->dim;
     int64_t c0[3] = {0, 0, 0}, c1[3] = {0, 0, 0};
+    /* A small margin, so that a point at exactly `radius` is never missed because its cell
+     * index rounded the other way than the query's range did. */
+    const double reach = radius + 1e-9 * g->cell;
     for (int a = 0; a < dim; ++a) {
-        c0[a] = cell_coord(g, a, q[a] - radius);
-        c1[a] = cell_coord(g, a, q[a] + radius);
+        c0[a] = cell_coord(g, a, q[a] - reach);
+        c1[a] = cell_coord(g, a, q[a] + reach);
     }
     double r2 = radius * radius;
     for (int64_t cz = c0[2]; cz <= c1[2]; ++cz)
@@ -224,7 +227,9 @@ static int monomials(int dim, const double *d, double *m) {
     return 9;
 }
 
-/* Scaled offset and Gaussian weight of neighbour j seen from row i. */
+/* Scaled offset and weight of neighbour j seen from row i: the Gaussian shifted to vanish at
+ * r = h, w = (exp(-alpha r^2/h^2) - exp(-alpha)) / (1 - exp(-alpha)), so that a neighbour
+ * entering or leaving the radius changes no stencil by more than round-off. */
 static double offset_weight(int dim, const double *x, int64_t i, int64_t j, double inv_h,
                             double alpha, double *d) {
     double r2 = 0.0;
@@ -232,7 +237,9 @@ static double offset_weight(int dim, const double *x, int64_t i, int64_t j, doub
         d[a] = (x[j * dim + a] - x[i * dim + a]) * inv_h;
         r2 += d[a] * d[a];
     }
-    return exp(-alpha * r2);
+    if (r2 >= 1.0) return 0.0;
+    const double edge = exp(-alpha);
+    return (exp(-alpha * r2) - edge) / (1.0 - edge);
 }
 
 /* Per-row scratch: the weights and monomials of a row's neighbours, computed once. */

@@ -30,6 +30,7 @@ def pytest_runtest_makereport(item, call):
 
 @pytest.hookimpl(trylast=True)
 def pytest_configure(config):
+    config.addinivalue_line("markers", "serial: runs only in the serial pass (subprocesses)")
     if MPI.COMM_WORLD.rank > 0:
         reporter = config.pluginmanager.get_plugin("terminalreporter")
         if reporter is not None:

@@ -8,6 +8,7 @@ chosen through the options database under the prefix `fpm_pressure_`
 defaults.
 """
 import numpy as np
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from .system import SolveInfo
@@ -58,6 +59,9 @@ class KrylovSolver:
         indptr, cols, vals = system.global_csr()
         n, n_global = system.n_owned, system.halo.n_global
         if self._matrix is not None:
+            moved = self._matrix.getSizes() != ((n, n_global), (n, n_global))
+            if self.comm.allreduce(moved, op=MPI.LOR):
+                self.ksp.reset()  # particles migrated: a KSP keeps its first layout otherwise
             self._matrix.destroy()
         self._matrix = PETSc.Mat().createAIJ(
             size=((n, n_global), (n, n_global)),

@@ -1,0 +1,81 @@
+"""Every case in cases/ takes a few steps with the same results per permanent id on one rank
+and on all ranks; effects that a scene does not call for cost no stage."""
+import dataclasses
+import glob
+import os
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from fpm_petsc.parallel import global_max
+from fpm_petsc.scene import load
+from fpm_petsc.simulation import Simulation
+
+CASES = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "cases", "*.toml")))
+STEPS = 3
+
+
+def _steps(comm, scene, steps=STEPS):
+    sim = Simulation(comm, scene, quiet=True)
+    dts = []
+    for _ in range(steps):
+        dts.append(sim.time_step())
+        sim.stepper.step(sim.state, dts[-1])
+    return sim, dts
+
+
+@pytest.mark.parametrize("path", CASES, ids=os.path.basename)
+def test_case_steps_agree_on_one_and_all_ranks(comm, path):
+    # A tight pressure tolerance, so that what remains of the difference is round-off.
+    scene = dataclasses.replace(load(path), pressure=dict(load(path).pressure, rtol=1e-12))
+    sim, dts = _steps(comm, scene)
+    serial, serial_dts = _steps(MPI.COMM_SELF, scene)
+    assert np.allclose(dts, serial_dts, rtol=1e-9)
+    order = {i: k for k, i in enumerate(serial.state["ids"].tolist())}
+    k = np.array([order[i] for i in sim.state["ids"].tolist()], dtype=np.int64)
+    assert comm.allreduce(len(k)) == len(serial.state["ids"])
+    for name, scale in (("x", scene.particles["spacing"]), ("v", 1.0), ("p", 1.0)):
+        mine, ref = sim.state[name], serial.state[name][k]
+        size = max(global_max(comm, np.abs(serial.state[name]), empty=0.0), scale)
+        assert global_max(comm, np.abs(mine - ref), empty=0.0) <= 1e-6 * size, name
+
+
+def _stages(comm, text, tmp_path):
+    from fpm_petsc.scene import parse
+
+    scene = parse(text, "inline.toml")
+    sim = Simulation(comm, scene, output=str(tmp_path), quiet=True)
+    return sim.run()
+
+
+DROP = """
+[scene]
+name = "drop"
+dimension = 2
+end_time = 0.02
+[fluid]
+FLUID
+[particles]
+spacing = 0.1
+smoothing_length = 0.3
+layout = "lattice"
+[[body]]
+shape = "disk"
+center = [0.0, 0.0]
+radius = 0.6
+[time]
+max_dt = 0.01
+"""
+
+
+def test_absent_effects_cost_no_stage(comm, tmp_path):
+    out = comm.bcast(str(tmp_path), root=0)
+    plain = _stages(comm, DROP.replace("FLUID", ""), out)
+    assert plain["effects"] == ["free_surface"]
+    assert not {"surface_tension", "viscosity", "gravity"} & set(plain["stages"])
+    full = _stages(comm, DROP.replace("FLUID", "viscosity = 0.1\nsurface_tension = 1.0\n"
+                                               "gravity = [0.0, -1.0]"), out)
+    assert {"surface_tension", "viscosity", "gravity"} <= set(full["stages"])
+    assert full["effects"] == ["gravity", "viscosity", "surface_tension", "free_surface"]
+    assert plain["end"] == full["end"] == "completed"

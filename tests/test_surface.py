@@ -1,0 +1,81 @@
+"""Free-surface detection and curvature."""
+import numpy as np
+import pytest
+
+from fpm_petsc.kernels import compiled, reference
+from fpm_petsc.manufactured import disk_part
+from fpm_petsc.neighbours import find_neighbours
+from fpm_petsc.surface import circle_fit, curvature, detect, moment_normals
+
+
+def _disk(n_side=41):
+    cloud = disk_part(n_side, jitter=0.25)
+    return cloud.x, cloud.kind != 0, 2.0 / (n_side - 1)
+
+
+def test_detection_finds_exactly_the_outer_ring_of_a_jittered_disk():
+    x, ring, dx = _disk()
+    h = 3 * dx
+    flags = detect(x, np.arange(len(x)), np.ones(len(x), bool), np.zeros(len(x), bool),
+                   np.zeros_like(x), 0.75 * h)
+    assert np.array_equal(flags, ring)
+
+
+def test_compiled_detection_matches_reference():
+    x, _, dx = _disk(25)
+    role = np.ones(len(x), np.int8)
+    role[:5] = 2  # a few "walls" with arbitrary normals exercise the wall arcs
+    angle = np.arange(len(x)) * 1.3
+    normal = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    rows = np.arange(len(x))
+    ptr, idx = compiled.neighbours_of(x, x, 1.5 * 3 * dx)
+    for radius in (0.6 * 3 * dx, 0.75 * 3 * dx):
+        assert np.array_equal(compiled.free_surface(x, rows, ptr, idx, role, normal, radius),
+                              reference.free_surface(x, rows, ptr, idx, role, normal, radius))
+
+
+def test_a_wall_hides_no_contact_line_particle():
+    # A row of fluid particles a spacing above a floor, fluid to the left: the rightmost is on
+    # the free surface (nothing beyond it), the others are covered by the fluid above them.
+    dx = 0.1
+    g = np.stack(np.meshgrid(np.arange(6) * dx, (np.arange(5) + 1) * dx), -1).reshape(-1, 2)
+    floor = np.stack([np.arange(-3, 12) * dx, np.zeros(15)], axis=1)
+    x = np.concatenate([g, floor])
+    walls = np.arange(len(x)) >= len(g)
+    normal = np.where(walls[:, None], [0.0, -1.0], 0.0)
+    flags = detect(x, np.arange(len(g)), ~walls, walls, normal, 0.75 * 3 * dx)
+    toe = np.argmax(g[:, 0] - g[:, 1])  # the bottom-right particle
+    assert flags[toe]
+    inner = (g[:, 0] > 0.5 * dx) & (g[:, 0] < 4.5 * dx) & (g[:, 1] < 3.5 * dx)
+    assert not flags[inner].any()
+
+
+@pytest.mark.parametrize("radius", [1.0, 2.5])
+def test_curvature_of_a_circle_is_one_over_its_radius(radius):
+    n = int(round(2 * np.pi * radius / 0.1))
+    angle = 2 * np.pi * np.arange(n) / n
+    ring = radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    h = 0.3
+    nbrs = find_neighbours(ring, n, h)
+    normals = ring / radius * 0.999  # as moment normals would point
+    kappa, normal = curvature(ring, nbrs, np.ones(n, bool), normals, h)
+    np.testing.assert_allclose(kappa, 1 / radius, rtol=1e-2)
+    np.testing.assert_allclose(normal, ring / radius, atol=1e-6)
+
+
+def test_curvature_of_a_straight_edge_is_zero():
+    line = np.stack([np.arange(20) * 0.1, np.full(20, 0.3)], axis=1)
+    nbrs = find_neighbours(line, 20, 0.3)
+    kappa, normal = curvature(line, nbrs, np.ones(20, bool), np.tile([0.0, 1.0], (20, 1)), 0.3)
+    assert np.abs(kappa).max() < 1e-8
+    np.testing.assert_allclose(normal, np.tile([0.0, 1.0], (20, 1)), atol=1e-8)
+    assert circle_fit(line - line[5], np.ones(20))[0] == pytest.approx(0.0, abs=1e-8)
+
+
+def test_moment_normals_point_out_of_the_fluid():
+    x, ring, dx = _disk(31)
+    nbrs = find_neighbours(x, len(x), 3 * dx)
+    n = moment_normals(x, nbrs, np.ones(len(x), bool), 3 * dx)
+    outward = x[ring] / np.linalg.norm(x[ring], axis=1)[:, None]
+    # Within 32 degrees on a jittered cloud; the circle fit refines them where curvature is needed.
+    assert np.min(np.einsum("ij,ij->i", n[ring], outward)) > 0.85
