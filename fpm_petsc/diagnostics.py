@@ -12,7 +12,7 @@ COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", 
            "y_min", "y_max", "front_x", "volume", "pressure_iterations", "pressure_residual",
            "fallback_rows", "wall_seconds")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
-VOLUME_EDGE = 2.2  # Delaunay triangles with every edge below this many spacings count as fluid
+VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
 
 
 def measure(comm, state, decomposition, physics):
@@ -42,7 +42,7 @@ def measure(comm, state, decomposition, physics):
 
 def _front_and_volume(comm, state, decomposition, physics, fluid):
     """front_x: the largest x of fluid particles with >= 5 fluid neighbours within h; volume:
-    the area of the Delaunay triangles of the fluid particles with all edges below 2.2
+    the area of the Delaunay triangles of the fluid particles with all edges below 3
     spacings, each triangle counted by the rank that owns its lowest-id corner."""
     x, ids = state["x"][fluid], state["ids"][fluid]
     halo = Halo.build(comm, decomposition, x, ids, physics.h)

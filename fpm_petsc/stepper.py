@@ -274,10 +274,12 @@ class Stepper:
         return out
 
     def _covered(self, state, local):
-        """Owned particles with at least one fluid neighbour that is not on the free surface."""
+        """Owned particles with at least MIN_FLUID_NEIGHBOURS_OF_WALL fluid neighbours that are
+        not on the free surface."""
         bulk_l = local.fluid_l & ~local.halo.extend(state["free_surface"])
         nbrs = local.neighbours
-        return np.bincount(nbrs.rows(), weights=bulk_l[nbrs.idx], minlength=state.n) > 0
+        count = np.bincount(nbrs.rows(), weights=bulk_l[nbrs.idx], minlength=state.n)
+        return count >= MIN_FLUID_NEIGHBOURS_OF_WALL
 
     def _pressure(self, state, local, ops, v_star, dt):
         """Solve Lap p = rho div v* / dt; walls: dp/dn = (rho / dt) v*.n with v*.n = dt g.n;

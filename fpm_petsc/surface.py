@@ -64,7 +64,7 @@ def curvature(x_local, neighbours, surface_local, normal_local, h, alpha=6.0):
         if len(j) < 3:
             continue
         d = np.concatenate([[np.zeros(2)], (x_local[j] - x_local[i]) / h])
-        w = np.maximum(weight((d * d).sum(axis=1), alpha), 1e-3)  # the centre weighs 1
+        w = weight((d * d).sum(axis=1), alpha)
         k, gradient = circle_fit(d, w)
         # Orient: the fitted normal points out of the fluid like the moment normal; kappa > 0
         # where the circle's centre lies inside the fluid (a convex surface).

@@ -1,9 +1,9 @@
 """Weighted-least-squares (WLS) stencils on particles (Tiwari & Kuhnert, sections 3-4).
 
 At particle x with neighbours x_j, the second-order Taylor polynomial is fitted to f_j - f(x)
-with the Gaussian weights w_j = exp(-alpha |x_j - x|^2 / h^2), shifted to vanish at r = h
-(w - exp(-alpha), rescaled: the plain Gaussian jumps by exp(-alpha) = 0.25% there, so that a
-neighbour at exactly h on a lattice made results depend on round-off), offsets scaled by h. The fit is
+with the Gaussian weights w_j = exp(-alpha |x_j - x|^2 / h^2) (0 beyond h), offsets scaled by h.
+The weight jumps by exp(-alpha) at r = h: lattice scenes take h a little off a multiple of the
+spacing, or pairs at exactly h make a run depend on round-off. The fit is
 linear in the data, so every operator is a sparse matrix (rows: owned particles, columns:
 owned + ghost particles), built once per step and applied to any field.
 """

@@ -227,9 +227,8 @@ static int monomials(int dim, const double *d, double *m) {
     return 9;
 }
 
-/* Scaled offset and weight of neighbour j seen from row i: the Gaussian shifted to vanish at
- * r = h, w = (exp(-alpha r^2/h^2) - exp(-alpha)) / (1 - exp(-alpha)), so that a neighbour
- * entering or leaving the radius changes no stencil by more than round-off. */
+/* Scaled offset and Gaussian weight w = exp(-alpha r^2/h^2) of neighbour j seen from row i
+ * (0 beyond h). */
 static double offset_weight(int dim, const double *x, int64_t i, int64_t j, double inv_h,
                             double alpha, double *d) {
     double r2 = 0.0;
@@ -237,9 +236,7 @@ static double offset_weight(int dim, const double *x, int64_t i, int64_t j, doub
         d[a] = (x[j * dim + a] - x[i * dim + a]) * inv_h;
         r2 += d[a] * d[a];
     }
-    if (r2 >= 1.0) return 0.0;
-    const double edge = exp(-alpha);
-    return (exp(-alpha * r2) - edge) / (1.0 - edge);
+    return r2 <= 1.0 ? exp(-alpha * r2) : 0.0;
 }
 
 /* Per-row scratch: the weights and monomials of a row's neighbours, computed once. */

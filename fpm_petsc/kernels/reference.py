@@ -51,9 +51,8 @@ def _pinv_sym(a, rel):
 
 def weight(r2, alpha):
     """The WLS weight of scaled squared distances r2 = |x_j - x_i|^2 / h^2: the Gaussian
-    exp(-alpha r2) shifted to vanish at r = h (continuous as neighbours enter and leave)."""
-    edge = np.exp(-alpha)
-    return np.where(r2 < 1.0, (np.exp(-alpha * r2) - edge) / (1.0 - edge), 0.0)
+    exp(-alpha r2), 0 beyond h."""
+    return np.where(r2 <= 1.0, np.exp(-alpha * r2), 0.0)
 
 
 def _offsets(points, i, nbrs, h, alpha):
