@@ -20,6 +20,7 @@ from .neighbours import Neighbours, find_neighbours
 from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
 from .pressure import PoissonSystem
 from .surface import curvature, detect, moment_normals
+from .viscous import viscous_laplacian
 from .wls import DIRICHLET, INTERIOR, NEUMANN, derivative_stencils, poisson_rows
 
 STATE_FIELDS = ("x", "v", "p", "kind", "normal", "ids", "free_surface", "curvature")
@@ -146,7 +147,8 @@ class Stepper:
         if self.has("viscosity"):
             with self.timers("viscosity"):
                 v_wall = self._wall_velocity_for_viscosity(state, local)
-                v_star[fluid] += dt * ph.mu / ph.rho * ops.lap(v_wall)[fluid]
+                v_star[fluid] += dt * ph.mu / ph.rho * self._viscous(state, local, ops,
+                                                                      v_wall)[fluid]
         if self.has("gravity"):
             with self.timers("gravity"):
                 v_star[fluid] += dt * ph.gravity
@@ -242,6 +244,15 @@ class Stepper:
         diag = np.abs(ops.laplacian.diagonal()[local.active & (local.kind[:len(local.active)] == FLUID)])
         self.laplacian_diagonal = global_max(self.comm, diag, empty=0.0)
         return ops, int(self.comm.allreduce(len(weak)))
+
+    def _viscous(self, state, local, ops, v_local):
+        """Lap v with the joint surface fit on the free surface (robust fallback rows, whose
+        Laplacian is dropped, excluded)."""
+        ph = self.physics
+        surface = state["free_surface"] & (ops.min_eig >= ph.fallback_eigenvalue)
+        rows = np.flatnonzero(surface)
+        return viscous_laplacian(ops.laplacian, local.x, local.neighbours, rows,
+                                 state["normal"][rows], ph.h, ph.alpha, v_local)
 
     def _wall_velocity_for_viscosity(self, state, local):
         """Local velocities for the viscous term: no-slip walls at rest, free-slip walls with the
