@@ -16,7 +16,7 @@ DEBS := python3-petsc4py python3-mpi4py openmpi-bin python3-h5py-mpi python3-mes
 STAMP := $(VENV)/.installed
 SOURCES := setup.py $(wildcard src/*.c src/*.h src/*.pyx)
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test bench validate clean
 
 install: $(STAMP)
 
@@ -34,7 +34,7 @@ $(STAMP): $(VENV)/.debs $(SOURCES)
 	@touch $@
 
 demo: install
-	$(MPIRUN) $(PY) scripts/demo_poisson.py --output out/demo
+	$(PY) scripts/validate.py --cases dam_break --output out/demo
 
 PYTEST := -m pytest -q --color=no -p no:cacheprovider tests
 
@@ -46,6 +46,9 @@ test: install
 
 bench: install
 	$(PY) scripts/bench_pressure.py --output out/bench
+
+validate: install
+	$(PY) scripts/validate.py --output out/validation
 
 clean:
 	rm -rf build out $(VENV) fpm_petsc/kernels/_compiled*.so src/_compiled.c *.egg-info

@@ -29,8 +29,8 @@ def moment_normals(x_local, neighbours, fluid_local, h, alpha=6.0):
     keep = fluid_local[neighbours.idx]
     d = x_local[neighbours.idx[keep]] - x_local[rows[keep]]
     w = weight((d * d).sum(axis=1) / h ** 2, alpha)
-    m = np.zeros((neighbours.n_rows, x_local.shape[1]))
-    np.add.at(m, rows[keep], -w[:, None] * d)
+    m = -np.stack([np.bincount(rows[keep], weights=w * d[:, a], minlength=neighbours.n_rows)
+                   for a in range(x_local.shape[1])], axis=1)
     length = np.linalg.norm(m, axis=1)
     return np.where(length[:, None] > 0, m / np.maximum(length, 1e-300)[:, None], 0.0)
 
@@ -39,15 +39,15 @@ def circle_fit(points, weights):
     """(kappa, gradient) of the homogeneous weighted fit a (x^2 + y^2) + D x + E y + F = 0 through
     points given relative to the particle (which is the origin): kappa = 2a / sqrt(D^2 + E^2 -
     4aF) up to sign, and the implicit function's gradient (D, E) at the origin. A straight
-    stretch gives a = 0, hence kappa = 0, without a special case."""
-    m = np.stack([(points ** 2).sum(axis=1), points[:, 0], points[:, 1], np.ones(len(points))],
-                 axis=1) * np.sqrt(weights)[:, None]
+    stretch gives a = 0, hence kappa = 0, without a special case. Batched: points (..., k, 2),
+    weights (..., k); rows of zero weight are padding."""
+    m = np.stack([(points ** 2).sum(axis=-1), points[..., 0], points[..., 1],
+                  np.ones(points.shape[:-1])], axis=-1) * np.sqrt(weights)[..., None]
     _, _, vt = np.linalg.svd(m, full_matrices=False)
-    a, d, e, f = vt[-1]
+    a, d, e, f = np.moveaxis(vt[..., -1, :], -1, 0)
     disc = d * d + e * e - 4 * a * f
-    if disc <= 0:
-        return 0.0, np.array([d, e])
-    return 2 * a / np.sqrt(disc), np.array([d, e])
+    kappa = np.where(disc > 0, 2 * a / np.sqrt(np.maximum(disc, 1e-300)), 0.0)
+    return kappa, np.stack([d, e], axis=-1)
 
 
 def curvature(x_local, neighbours, surface_local, normal_local, h, alpha=6.0):
@@ -58,28 +58,41 @@ def curvature(x_local, neighbours, surface_local, normal_local, h, alpha=6.0):
     n = neighbours.n_rows
     kappa = np.zeros(n)
     normal = normal_local[:n].copy()
-    for i in np.flatnonzero(surface_local[:n]):
-        j = neighbours.idx[neighbours.ptr[i]:neighbours.ptr[i + 1]]
-        j = j[surface_local[j] & ((normal_local[j] @ normal_local[i]) > 0)]
-        if len(j) < 3:
-            continue
-        d = np.concatenate([[np.zeros(2)], (x_local[j] - x_local[i]) / h])
-        w = weight((d * d).sum(axis=1), alpha)
-        k, gradient = circle_fit(d, w)
-        # Orient: the fitted normal points out of the fluid like the moment normal; kappa > 0
-        # where the circle's centre lies inside the fluid (a convex surface).
-        length = np.linalg.norm(gradient)
-        if length > 0:
-            gradient /= length
-            if gradient @ normal_local[i] < 0:
-                gradient = -gradient
-            normal[i] = gradient
-        kappa[i] = _signed_curvature(d, w, normal[i], abs(k)) / h
+    rows = neighbours.rows()
+    j = neighbours.idx
+    use = surface_local[rows] & surface_local[j] & \
+        (np.einsum("ij,ij->i", normal_local[j], normal_local[rows]) > 0)
+    counts = np.bincount(rows[use], minlength=n)
+    fitted = np.flatnonzero(surface_local[:n] & (counts >= 3))
+    if not len(fitted):
+        return kappa, normal
+    slot = np.full(n, -1)
+    slot[fitted] = np.arange(len(fitted))
+    keep = use & (slot[rows] >= 0)
+    width = counts[fitted].max() + 1
+    points = np.zeros((len(fitted), width, 2))
+    weights = np.zeros((len(fitted), width))
+    weights[:, 0] = 1.0  # the particle itself, at the origin
+    r, k = slot[rows[keep]], _rank_within(rows[keep]) + 1
+    points[r, k] = (x_local[j[keep]] - x_local[rows[keep]]) / h
+    weights[r, k] = weight((points[r, k] ** 2).sum(axis=1), alpha)
+    fit, gradient = circle_fit(points, weights)
+    length = np.linalg.norm(gradient, axis=1)
+    ok = length > 0
+    gradient[ok] /= length[ok, None]
+    # Orient: the fitted normal points out of the fluid like the moment normal.
+    flip = np.einsum("ij,ij->i", gradient, normal_local[fitted]) < 0
+    gradient[flip] *= -1
+    normal[fitted[ok]] = gradient[ok]
+    # kappa > 0 where the surface bends away from the outward normal (a convex drop): the
+    # neighbours then lie behind the tangent line.
+    side = (weights[:, 1:] * np.einsum("rkc,rc->rk", points[:, 1:], normal[fitted])).sum(axis=1)
+    kappa[fitted] = np.where(side < 0, 1.0, -1.0) * np.abs(fit) / h
     return kappa, normal
 
 
-def _signed_curvature(d, w, n, magnitude):
-    """+magnitude where the surface bends away from the outward normal (convex fluid)."""
-    # Neighbours of a convex surface lie behind the tangent line: mean of d . n < 0.
-    side = (w[1:] * (d[1:] @ n)).sum()
-    return magnitude if side < 0 else -magnitude
+def _rank_within(sorted_rows):
+    """0, 1, 2, ... within each run of equal values of a sorted array."""
+    starts = np.flatnonzero(np.r_[True, sorted_rows[1:] != sorted_rows[:-1]])
+    first = np.repeat(starts, np.diff(np.r_[starts, len(sorted_rows)]))
+    return np.arange(len(sorted_rows)) - first

@@ -4,65 +4,68 @@ paper's joint fit of u and v with the zero-tangential-stress row (Tiwari & Kuhne
 On the free surface the one-sided WLS Laplacian is anti-diffusive (DESIGN.md section 7: it broke
 the square drop); fitting u and v together with t . (grad v + grad v^T) . n = 0 appended keeps
 every step's matrix free of growing modes and leaves rigid rotation stress-free.
+
+The joint normal matrix is A = diag(M, M) + s s^T (M the moment matrix of the row, s the stress
+row), so A^{-1} follows from M^{-1} by Sherman-Morrison, for all surface rows at once.
 """
 import numpy as np
 import scipy.sparse as sp
 
 from .kernels.reference import monomials, weight
 
-# Positions of the second derivatives xx, yy among the 5 monomial unknowns (2D).
-_PURE = (2, 4)
+_LAP = np.array([0.0, 0.0, 1.0, 0.0, 1.0])  # xx + yy among the 5 scaled unknowns (2D)
 
 
-def surface_laplacians(x_local, neighbours, rows, normals, h, alpha):
-    """(L_uu, L_uv, L_vu, L_vv): sparse (n_owned x n_local) operators giving, on the listed
-    surface rows, Lap u = L_uu u + L_uv v and Lap v = L_vu u + L_vv v from the joint fit (each
-    applied to a local field, as sum_j c_ij (f_j - f_i)); zero on all other rows."""
-    n, n_local = neighbours.n_rows, len(x_local)
-    entries = {key: ([], [], []) for key in ("uu", "uv", "vu", "vv")}
-    for i, normal in zip(rows, normals):
-        j = neighbours.idx[neighbours.ptr[i]:neighbours.ptr[i + 1]]
-        if len(j) < 5:
-            continue
-        d = (x_local[j] - x_local[i]) / h
-        w = weight((d * d).sum(axis=1), alpha)
-        m = monomials(d)
-        moments = (m * w[:, None]).T @ m
-        tangent = np.array([-normal[1], normal[0]])
-        stress = np.zeros(10)  # h t . (grad v + grad v^T) . n in the scaled unknowns
-        stress[0] = 2 * tangent[0] * normal[0]
-        stress[1] = stress[5] = tangent[0] * normal[1] + tangent[1] * normal[0]
-        stress[6] = 2 * tangent[1] * normal[1]
-        a = np.zeros((10, 10))
-        a[:5, :5] = a[5:, 5:] = moments
-        a += np.outer(stress, stress)
-        inverse = np.linalg.pinv(a, rcond=1e-13)
-        for component, offset in (("u", 0), ("v", 5)):
-            row = inverse[[offset + _PURE[0], offset + _PURE[1]]].sum(axis=0) / h ** 2
-            for source, block in (("u", slice(0, 5)), ("v", slice(5, 10))):
-                c = w * (m @ row[block])
-                cols, rows_, vals = entries[component + source]
-                cols.append(np.append(j, i))
-                rows_.append(np.full(len(j) + 1, i))
-                vals.append(np.append(c, -c.sum()))
+def surface_laplacians(laplacian, x_local, neighbours, rows, normals, h, alpha):
+    """(L_uu, L_uv, L_vu, L_vv): operators in the CSR layout of `laplacian` (each row's
+    neighbours, then its diagonal) with Lap u = L_uu u + L_uv v and Lap v = L_vu u + L_vv v;
+    the listed surface rows come from the joint fit, the others are laplacian's (uu, vv) or
+    zero (uv, vu)."""
+    ptr, idx = neighbours.ptr, neighbours.idx
+    rows = np.asarray(rows, dtype=np.int64)
+    counts = ptr[rows + 1] - ptr[rows]
+    entry = np.concatenate([np.arange(ptr[i], ptr[i + 1]) for i in rows]) if len(rows) else \
+        np.zeros(0, np.int64)
+    owner = np.repeat(np.arange(len(rows)), counts)  # position in `rows` of each entry
+    row_of = rows[owner]
+    d = (x_local[idx[entry]] - x_local[row_of]) / h
+    w = weight((d * d).sum(axis=1), alpha)
+    m = monomials(d)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    moments = np.add.reduceat(w[:, None, None] * m[:, :, None] * m[:, None, :], starts, axis=0)
+    m_inv = np.linalg.pinv(moments, rcond=1e-13)
+    t = np.stack([-normals[:, 1], normals[:, 0]], axis=1)
+    s = np.zeros((len(rows), 10))  # h t . (grad v + grad v^T) . n in the scaled unknowns
+    s[:, 0] = 2 * t[:, 0] * normals[:, 0]
+    s[:, 1] = s[:, 5] = t[:, 0] * normals[:, 1] + t[:, 1] * normals[:, 0]
+    s[:, 6] = 2 * t[:, 1] * normals[:, 1]
+    q = np.concatenate([np.einsum("rab,rb->ra", m_inv, s[:, :5]),
+                        np.einsum("rab,rb->ra", m_inv, s[:, 5:])], axis=1)  # B^{-1} s
+    denominator = 1.0 + (s * q).sum(axis=1)
+    lap = m_inv @ _LAP  # M^{-1} (e_xx + e_yy)
+    zeros = np.zeros_like(lap)
+    # A^{-1} e for the Laplacians of u and of v: B^{-1} e - q (q . e) / (1 + s . q).
+    r_u = np.concatenate([lap, zeros], axis=1) - q * ((q[:, :5] @ _LAP) / denominator)[:, None]
+    r_v = np.concatenate([zeros, lap], axis=1) - q * ((q[:, 5:] @ _LAP) / denominator)[:, None]
+    position = entry + row_of  # where each entry sits in the operators' layout
+    diagonal = ptr[rows + 1] + rows
     out = []
-    for key in ("uu", "uv", "vu", "vv"):
-        cols, rows_, vals = entries[key]
-        if cols:
-            out.append(sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows_),
-                                                             np.concatenate(cols))),
-                                     shape=(n, n_local)))
-        else:
-            out.append(sp.csr_matrix((n, n_local)))
+    for r, block, base in ((r_u, slice(0, 5), laplacian), (r_u, slice(5, 10), None),
+                           (r_v, slice(0, 5), None), (r_v, slice(5, 10), laplacian)):
+        data = base.data.copy() if base is not None else np.zeros_like(laplacian.data)
+        c = w * np.einsum("ea,ea->e", m, r[owner, block]) / h ** 2
+        data[position] = c
+        data[diagonal] = -np.bincount(owner, weights=c, minlength=len(rows))
+        out.append(sp.csr_matrix((data, laplacian.indices, laplacian.indptr),
+                                 shape=laplacian.shape))
     return tuple(out)
 
 
 def viscous_laplacian(laplacian, x_local, neighbours, surface_rows, normals, h, alpha, v_local):
     """Lap v (n_owned, 2): the plain WLS Laplacian off the surface, the joint fit on it."""
-    lap = laplacian @ v_local
     if len(surface_rows) == 0:
-        return lap
-    uu, uv, vu, vv = surface_laplacians(x_local, neighbours, surface_rows, normals, h, alpha)
-    lap[surface_rows, 0] = (uu @ v_local[:, 0] + uv @ v_local[:, 1])[surface_rows]
-    lap[surface_rows, 1] = (vu @ v_local[:, 0] + vv @ v_local[:, 1])[surface_rows]
-    return lap
+        return laplacian @ v_local
+    uu, uv, vu, vv = surface_laplacians(laplacian, x_local, neighbours, surface_rows, normals,
+                                        h, alpha)
+    return np.stack([uu @ v_local[:, 0] + uv @ v_local[:, 1],
+                     vu @ v_local[:, 0] + vv @ v_local[:, 1]], axis=1)

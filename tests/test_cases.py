@@ -79,3 +79,26 @@ def test_absent_effects_cost_no_stage(comm, tmp_path):
     assert {"surface_tension", "viscosity", "gravity"} <= set(full["stages"])
     assert full["effects"] == ["gravity", "viscosity", "surface_tension", "free_surface"]
     assert plain["end"] == full["end"] == "completed"
+
+
+ROTATING = DROP.replace("FLUID", "viscosity = 0.1\nsurface_tension = 1.0").replace(
+    "radius = 0.6", "radius = 1.0\nangular_velocity = 1.0").replace(
+    "smoothing_length = 0.3", "smoothing_length = 0.31").replace("end_time = 0.02", "end_time = 1.0")
+
+
+def test_rigid_rotation_feels_no_viscous_force(comm, tmp_path):
+    # Rigid rotation is stress-free: the joint surface fit must keep the angular momentum.
+    import csv
+
+    out = comm.bcast(str(tmp_path), root=0)
+    summary = _stages(comm, ROTATING, out)
+    assert summary["end"] == "completed" and "viscosity" in summary["effects"]
+    last = first = None
+    if comm.rank == 0:
+        with open(os.path.join(out, "diagnostics.csv")) as f:
+            rows = list(csv.DictReader(f))
+        first, last = rows[0], rows[-1]
+    first, last = comm.bcast((first, last), root=0)
+    assert float(last["time"]) == pytest.approx(1.0)
+    kept = float(last["angular_momentum"]) / float(first["angular_momentum"])
+    assert abs(kept - 1.0) < 0.01

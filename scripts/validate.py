@@ -1,0 +1,261 @@
+#!/usr/bin/env python3
+"""Validation against the paper's six cases (Tiwari & Kuhnert section 6; issue targets).
+
+Runs each case in cases/ on 2 ranks (`mpirun -n 2 .venv/bin/fpm-petsc run ...`) with the chosen
+pressure solver, checks its diagnostics and snapshots against the targets, and writes
+validation.md with PNG figures (dam-break front against Martin & Moyce 1952, drop pressures
+against sigma / R_eq, particle snapshots) into --output.
+
+    .venv/bin/python scripts/validate.py --output out/validation [--solver local] [--cases dam_break]
+"""
+import argparse
+import csv
+import glob
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DATA = os.path.join(ROOT, "..", "shared", "data")
+CASES = ("dam_break", "drop_circle", "drop_octagon", "drop_square", "collision_head_on",
+         "collision_off_centre")
+G, A = 9.81, 0.1  # dam break: gravity, column width
+
+
+def run_case(name, solver, output, ranks):
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    program = os.path.join(os.path.dirname(sys.executable), "fpm-petsc")
+    command = ["mpirun", "-n", str(ranks), "--oversubscribe", program, "run",
+               os.path.join(ROOT, "cases", f"{name}.toml"), "--output", output, "--solver", solver,
+               "--quiet"]
+    print(f"running {name} on {ranks} ranks ({solver}) ...", flush=True)
+    subprocess.run(command, env=env, check=False)
+
+
+def read_diagnostics(directory):
+    with open(os.path.join(directory, "diagnostics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    return {k: np.array([float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows])
+            for k in rows[0]}
+
+
+def snapshots(directory):
+    import h5py
+
+    out = []
+    for path in sorted(glob.glob(os.path.join(directory, "snapshots", "particles_*.h5"))):
+        with h5py.File(path, "r") as f:
+            out.append({"time": float(f.attrs["time"]), **{k: f[k][()] for k in f}})
+    return out
+
+
+def _at(snaps, t):
+    return min(snaps, key=lambda s: abs(s["time"] - t))
+
+
+def _fluid(s):
+    return s["position"][s["kind"] == 0], s
+
+
+def roundness(s):
+    """max / min distance of the free-surface particles from the fluid's centroid."""
+    x = s["position"][s["kind"] == 0]
+    surface = s["free_surface"][s["kind"] == 0].astype(bool)
+    r = np.linalg.norm(x[surface] - x.mean(axis=0), axis=1)
+    return float(r.max() / r.min())
+
+
+def components(x, radius):
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(x).query_pairs(radius, output_type="ndarray")
+    import scipy.sparse as sp
+
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(x),) * 2)
+    return connected_components(graph, directed=False)[0]
+
+
+def check(name, d, snaps, summary):
+    """(checks: list of (what, value, target, passed), extra figures data)."""
+    checks = []
+
+    def add(what, value, target, ok):
+        checks.append((what, value, target, bool(ok)))
+
+    finite = all(np.isfinite(d[k]).all() for k in d if k != "front_x")
+    add("run ends", summary["end"], "completed", summary["end"] == "completed")
+    add("no NaN or infinity", "yes" if finite else "no", "yes", finite)
+    volume = d["volume"][-1] / d["volume"][0] - 1
+    add("volume change", f"{100 * volume:+.2f}%", "< 2%", abs(volume) < 0.02)
+    if name == "dam_break":
+        ref = np.loadtxt(os.path.join(DATA, "martin_moyce_1952_front_n2.csv"), delimiter=",",
+                         comments="#", skiprows=3)
+        T = d["time"] * math.sqrt(2 * G / A)
+        ref = ref[ref[:, 0] <= 3.0]
+        Z = np.interp(ref[:, 0], T, d["front_x"] / A)
+        rms = float(np.sqrt(np.mean((Z - ref[:, 1]) ** 2)))
+        add("front RMS vs Martin & Moyce (T <= 3)", f"{rms:.3f}", "<= 0.15", rms <= 0.15)
+        add("reaches T = 3.5", f"T = {T[-1]:.2f}", ">= 3.5", T[-1] >= 3.5 - 1e-6)
+        t3 = np.interp(3.0, T, d["wall_seconds"])
+        add("wall time to T = 3", f"{t3:.1f} s", "< 30 s", t3 < 30)
+    elif name == "drop_circle":
+        window = (d["time"] >= 0.002) & (d["time"] <= 1.0)
+        worst = float(np.abs(d["mean_pressure"][window] - 1.0).max())
+        add("mean pressure vs sigma/R = 1, t in [0.002, 1]", f"max dev {100 * worst:.3f}%",
+            "< 1%", worst < 0.01)
+        add("max speed", f"{d['max_speed'].max():.2e}", "< 1e-5", d["max_speed"].max() < 1e-5)
+    elif name in ("drop_octagon", "drop_square"):
+        expected = 1 / math.sqrt(2 * math.sqrt(2) / math.pi) if name == "drop_octagon" else 1.7725
+        p = d["mean_pressure"][-1]
+        add("mean pressure at t = 5 vs sigma/R_eq", f"{p:.4f} ({expected:.4f})", "within 2%",
+            abs(p / expected - 1) < 0.02)
+        limit = 1e-3 if name == "drop_octagon" else 5e-3
+        add("max speed at t = 5", f"{d['max_speed'][-1]:.2e}", f"< {limit:g}",
+            d["max_speed"][-1] < limit)
+        if name == "drop_octagon" and snaps:
+            ratio = roundness(snaps[-1])
+            add("outline max/min radius at t = 5", f"{ratio:.4f}", "< 1.05", ratio < 1.05)
+        if wall := summary.get("wall_seconds"):
+            add("wall time to t = 5", f"{wall:.1f} s", "< 60 s", wall < 60)
+    elif name == "collision_head_on":
+        if snaps:
+            s3 = _at(snaps, 3.0)
+            x3 = s3["position"][s3["kind"] == 0]
+            n = components(x3, 0.31)
+            add("connected drops at t = 3", n, "1", n == 1)
+        expected = 1 / math.sqrt(2)
+        p = d["mean_pressure"][-1]
+        add("mean pressure at t = 5 vs sigma/R_eq", f"{p:.4f} ({expected:.4f})", "within 3%",
+            abs(p / expected - 1) < 0.03)
+        drop_momentum = 4.0 * d["n_fluid"][0] / 2 * 0.1 ** 2  # rho = 1, mass rho spacing^2
+        drift = float(np.abs(np.hypot(d["momentum_x"], d["momentum_y"])).max()) / drop_momentum
+        add("total momentum / one drop's", f"{100 * drift:.2f}%", "< 1%", drift < 0.01)
+    elif name == "collision_off_centre":
+        L0, L5 = d["angular_momentum"][0], d["angular_momentum"][-1]
+        add("angular momentum at t = 5 / initial", f"{L5 / L0:.3f}", "within 10%",
+            abs(L5 / L0 - 1) < 0.1)
+    return checks
+
+
+def figures(results, output):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = {}
+    if "dam_break" in results:
+        d = results["dam_break"]["diagnostics"]
+        ref = np.loadtxt(os.path.join(DATA, "martin_moyce_1952_front_n2.csv"), delimiter=",",
+                         comments="#", skiprows=3)
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        T = d["time"] * math.sqrt(2 * G / A)
+        ax.plot(T, d["front_x"] / A, label="fpm-petsc (bulk front)")
+        ax.plot(T, d["x_max"] / A, ":", label="fpm-petsc (raw x_max)")
+        ax.plot(ref[:, 0], ref[:, 1], "ko", label="Martin & Moyce (1952)")
+        ax.set_xlabel("T = t sqrt(2g/a)")
+        ax.set_ylabel("Z = x / a")
+        ax.set_xlim(0, 3.6)
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        paths["dam_break_front"] = _save(fig, output, "dam_break_front.png")
+    drops = [n for n in ("drop_circle", "drop_octagon", "drop_square", "collision_head_on")
+             if n in results]
+    if drops:
+        expected = {"drop_circle": 1.0, "drop_octagon": 1 / math.sqrt(2 * math.sqrt(2) / math.pi),
+                    "drop_square": 1.7725, "collision_head_on": 1 / math.sqrt(2)}
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        for n in drops:
+            d = results[n]["diagnostics"]
+            line, = ax.plot(d["time"], d["mean_pressure"] / expected[n], label=n)
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.set_ylim(0.8, 1.2)
+        ax.set_xlabel("t")
+        ax.set_ylabel("mean pressure / (sigma / R_eq)")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        paths["drop_pressure"] = _save(fig, output, "drop_pressure.png")
+    for n, r in results.items():
+        snaps = r["snapshots"]
+        if not snaps:
+            continue
+        picks = [snaps[int(k)] for k in np.linspace(0, len(snaps) - 1, 4)]
+        fig, axes = plt.subplots(1, 4, figsize=(16, 4.2))
+        for ax, s in zip(axes, picks):
+            fluid = s["kind"] == 0
+            x = s["position"]
+            ax.scatter(x[~fluid, 0], x[~fluid, 1], s=2, c="grey")
+            art = ax.scatter(x[fluid, 0], x[fluid, 1], s=4, c=s["pressure"][fluid], cmap="viridis")
+            ax.set_aspect("equal")
+            ax.set_title(f"t = {s['time']:.3g}")
+            fig.colorbar(art, ax=ax, shrink=0.7, label="pressure")
+        fig.suptitle(n)
+        fig.tight_layout()
+        paths[f"{n}_particles"] = _save(fig, output, f"{n}_particles.png")
+    return paths
+
+
+def _save(fig, output, name):
+    import matplotlib.pyplot as plt
+
+    path = os.path.join(output, name)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return name
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--output", default="out/validation")
+    parser.add_argument("--solver", choices=("krylov", "local"), default="krylov")
+    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    parser.add_argument("--ranks", type=int, default=2)
+    parser.add_argument("--no-run", action="store_true", help="check existing results only")
+    args = parser.parse_args()
+    os.makedirs(args.output, exist_ok=True)
+    results = {}
+    for name in args.cases:
+        directory = os.path.join(args.output, name)
+        if not args.no_run:
+            run_case(name, args.solver, directory, args.ranks)
+        with open(os.path.join(directory, "summary.json")) as f:
+            summary = json.load(f)
+        d, snaps = read_diagnostics(directory), snapshots(directory)
+        results[name] = {"diagnostics": d, "snapshots": snaps, "summary": summary,
+                         "checks": check(name, d, snaps, summary)}
+    paths = figures(results, args.output)
+    lines = [f"# Validation ({args.solver} pressure solver, {args.ranks} ranks)", "",
+             "| case | check | value | target | pass |", "| --- | --- | --- | --- | --- |"]
+    for name, r in results.items():
+        for what, value, target, ok in r["checks"]:
+            lines.append(f"| {name} | {what} | {value} | {target} | {'yes' if ok else 'NO'} |")
+    lines += ["", "Wall seconds per stage (slowest rank):", "",
+              "| case | steps | wall s | " + " | ".join(
+                  ["move", "distribute", "neighbours", "free_surface", "surface_tension",
+                   "stencils", "viscosity", "gravity", "pressure", "correction"]) + " |",
+              "| --- " * 13 + "|"]
+    for name, r in results.items():
+        s = r["summary"]
+        stages = s["stages"]
+        lines.append(f"| {name} | {s['steps']} | {s['wall_seconds']:.1f} | " + " | ".join(
+            f"{stages[k]:.2f}" if k in stages else "-" for k in
+            ["move", "distribute", "neighbours", "free_surface", "surface_tension", "stencils",
+             "viscosity", "gravity", "pressure", "correction"]) + " |")
+    lines += [""] + [f"![{k}]({v})" for k, v in paths.items()]
+    with open(os.path.join(args.output, "validation.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("\n".join(lines[:4 + sum(len(r["checks"]) for r in results.values())]))
+    print(f"\nvalidation report: {os.path.join(args.output, 'validation.md')}")
+    failed = sum(not ok for r in results.values() for *_, ok in r["checks"])
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
