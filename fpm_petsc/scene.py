@@ -74,6 +74,8 @@ SECTIONS = {
         _f("max_iterations", "int", 10000, low=1),
         _f("stopping", "str", "residual", choices=("residual", "paper"),
            help="local iteration: the true residual or the paper's change test"),
+        _f("relaxation", "float", 1.0, low=0.0, low_open=True, high=1.0,
+           help="local iteration: p += omega (fit - p); the paper's is 1"),
         _f("petsc_options", "table", {}, help="options for the PETSc KSP (prefix fpm_pressure_)"),
     ],
     "time": [

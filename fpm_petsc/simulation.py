@@ -94,7 +94,8 @@ class Simulation:
         self.solver = make_solver(self.solver_name, comm, rtol=pressure["rtol"],
                                   max_iterations=pressure["max_iterations"],
                                   petsc_options=pressure["petsc_options"],
-                                  stopping=pressure["stopping"])
+                                  stopping=pressure["stopping"],
+                                  relaxation=pressure["relaxation"])
         self.stepper = Stepper(comm, self.physics, self.effects, scene.walls, self.solver)
         self.stepper.decomposition = rcb
         self._check_stencils()

@@ -20,7 +20,10 @@ import sys
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DATA = os.path.join(ROOT, "..", "shared", "data")
+# The project's shared reference data, or the copy kept beside this script.
+DATA = next(d for d in (os.path.join(ROOT, "..", "shared", "data"),
+                        os.path.join(ROOT, "scripts", "reference"))
+            if os.path.exists(os.path.join(d, "martin_moyce_1952_front_n2.csv")))
 CASES = ("dam_break", "drop_circle", "drop_octagon", "drop_square", "collision_head_on",
          "collision_off_centre")
 G, A = 9.81, 0.1  # dam break: gravity, column width

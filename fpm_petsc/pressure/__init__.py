@@ -11,7 +11,7 @@ SOLVERS = ("krylov", "local")
 
 
 def make_solver(name, comm, rtol=1e-8, max_iterations=10000, petsc_options=None,
-                stopping="residual", time_budget=None):
+                stopping="residual", time_budget=None, relaxation=1.0):
     """The pressure solver called `name` ("krylov" or "local") (collective for "krylov")."""
     if name == "krylov":
         from .krylov import KrylovSolver
@@ -19,7 +19,7 @@ def make_solver(name, comm, rtol=1e-8, max_iterations=10000, petsc_options=None,
         return KrylovSolver(comm, rtol=rtol, max_iterations=max_iterations, options=petsc_options)
     if name == "local":
         return LocalIteration(rtol=rtol, max_iterations=max_iterations, stopping=stopping,
-                              time_budget=time_budget)
+                              time_budget=time_budget, relaxation=relaxation)
     raise ValueError(f"unknown pressure solver {name!r} (expected one of {SOLVERS})")
 
 
