@@ -34,7 +34,7 @@ $(STAMP): $(VENV)/.debs $(SOURCES)
 	@touch $@
 
 demo: install
-	$(PY) scripts/validate.py --cases dam_break --output out/demo
+	$(PY) scripts/validate.py --cases dam_break --output out/demo --report-only
 
 PYTEST := -m pytest -q --color=no -p no:cacheprovider tests
 

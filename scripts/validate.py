@@ -221,6 +221,8 @@ def main():
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     parser.add_argument("--ranks", type=int, default=2)
     parser.add_argument("--no-run", action="store_true", help="check existing results only")
+    parser.add_argument("--report-only", action="store_true",
+                        help="exit 0 even when a check fails (the demonstration)")
     args = parser.parse_args()
     os.makedirs(args.output, exist_ok=True)
     results = {}
@@ -255,9 +257,12 @@ def main():
     with open(os.path.join(args.output, "validation.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines[:4 + sum(len(r["checks"]) for r in results.values())]))
-    print(f"\nvalidation report: {os.path.join(args.output, 'validation.md')}")
+    print(f"\nvalidation report: {os.path.join(args.output, 'validation.md')}; figures and the "
+          f"runs (diagnostics.csv, summary.json, snapshots/) in {args.output}/")
     failed = sum(not ok for r in results.values() for *_, ok in r["checks"])
-    return 1 if failed else 0
+    if failed:
+        print(f"{failed} check(s) not met")
+    return 1 if failed and not args.report_only else 0
 
 
 if __name__ == "__main__":
