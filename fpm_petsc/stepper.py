@@ -126,9 +126,18 @@ class Stepper:
 
     def step(self, state, dt):
         """Advance `state` by dt in place; returns the StepInfo (collective)."""
-        ph = self.physics
         with self.timers("move"):
             self._move(state, dt)
+        local, ops, info = self.geometry(state)
+        info = self.advance_velocity(state, local, ops, dt, info)
+        local.halo.destroy()
+        state.time += dt
+        state.step += 1
+        return info
+
+    def geometry(self, state):
+        """Everything that depends on the positions only: distribution, ghosts, neighbours, free
+        surface, curvature, stencils (collective). Returns (local view, operators, StepInfo)."""
         with self.timers("distribute"):
             self._distribute(state)
         with self.timers("neighbours"):
@@ -142,6 +151,12 @@ class Stepper:
                 self._curvature(state, local)
         with self.timers("stencils"):
             ops, info.fallback_rows = self._stencils(local)
+        return local, ops, info
+
+    def advance_velocity(self, state, local, ops, dt, info):
+        """v* = v + dt (nu Lap v + g), the pressure, v = v* - dt grad p / rho, with the positions
+        as they are (collective)."""
+        ph = self.physics
         fluid = state["kind"] == FLUID
         v_star = state["v"].copy()
         if self.has("viscosity"):
@@ -158,12 +173,9 @@ class Stepper:
             grad_p = ops.grad(local.halo.extend(p))
             state.arrays["v"] = np.where(fluid[:, None], v_star - dt / ph.rho * grad_p, 0.0)
             state.arrays["p"] = p
-        local.halo.destroy()
         info.pressure_iterations, info.pressure_residual = solve.iterations, solve.residual
         info.pressure_converged = solve.converged
         info.n_free_surface = int(self.comm.allreduce(int(state["free_surface"].sum())))
-        state.time += dt
-        state.step += 1
         return info
 
     def _move(self, state, dt):
