@@ -24,7 +24,7 @@ from .viscous import viscous_laplacian
 from .wls import DIRICHLET, INTERIOR, NEUMANN, derivative_stencils, poisson_rows
 
 STATE_FIELDS = ("x", "v", "p", "kind", "normal", "ids", "free_surface", "curvature")
-MIN_FLUID_NEIGHBOURS_OF_WALL = 3  # a wall particle with fewer takes no part in the step
+MIN_FLUID_NEIGHBOURS_OF_WALL = 3  # bulk fluid neighbours a wall particle needs to take part
 
 
 @dataclass
@@ -146,6 +146,8 @@ class Stepper:
         if self.has("free_surface"):
             with self.timers("free_surface"):
                 self._free_surface(state, local)
+        if self.walls:
+            self._drop_uncovered_walls(state, local)
         if self.has("surface_tension"):
             with self.timers("surface_tension"):
                 self._curvature(state, local)
@@ -211,14 +213,22 @@ class Stepper:
         kind_l = halo.extend(state["kind"])
         nbrs = find_neighbours(x_l, state.n, ph.h)
         fluid_l = kind_l == FLUID
-        counts = np.bincount(nbrs.rows()[fluid_l[nbrs.idx]], minlength=state.n)
-        active = (state["kind"] == FLUID) | (counts >= MIN_FLUID_NEIGHBOURS_OF_WALL)
-        active_l = halo.extend(active)
-        keep = active_l[nbrs.idx]
-        ptr = np.concatenate([[0], np.cumsum(np.bincount(nbrs.rows()[keep], minlength=state.n))])
-        nbrs = Neighbours(ptr=ptr.astype(np.int64), idx=nbrs.idx[keep], radius=ph.h)
         return LocalView(halo=halo, x=x_l, kind=kind_l, normal=halo.extend(state["normal"]),
-                         neighbours=nbrs, active=active, fluid_l=fluid_l)
+                         neighbours=nbrs, active=np.ones(state.n, dtype=bool), fluid_l=fluid_l)
+
+    def _drop_uncovered_walls(self, state, local):
+        """Wall particles take part in the step only where at least MIN_FLUID_NEIGHBOURS_OF_WALL
+        of their neighbours are bulk (not free-surface) fluid; the others leave every stencil.
+        Giving uncovered walls p0 instead contradicts hydrostatics (a tank at rest sank at its
+        top corners), and letting them take part made the floor ahead of a front a pressure
+        source (DESIGN.md section 7)."""
+        active = (state["kind"] == FLUID) | self._covered(state, local)
+        keep = local.halo.extend(active)[local.neighbours.idx]
+        rows = local.neighbours.rows()[keep]
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=state.n))])
+        local.neighbours = Neighbours(ptr=ptr.astype(np.int64), idx=local.neighbours.idx[keep],
+                                      radius=local.neighbours.radius)
+        local.active = active
 
     def _free_surface(self, state, local):
         """Flags and outward normals of the owned fluid particles on the free surface."""
@@ -317,10 +327,7 @@ class Stepper:
         source = ph.rho / dt * ops.div(v_div_l)
         row_kind = np.full(state.n, INTERIOR, dtype=np.int8)
         row_kind[walls & local.active] = NEUMANN
-        # Walls not covered by bulk fluid (only free-surface neighbours, e.g. the floor ahead of
-        # a front) must not act as pressure sources: they take p0 (DESIGN.md section 7).
-        row_kind[walls & ~self._covered(state, local)] = DIRICHLET
-        row_kind[state["free_surface"] | ~local.active] = DIRICHLET
+        row_kind[state["free_surface"] | ~local.active] = DIRICHLET  # inactive rows: decoupled
         dirichlet = np.full(state.n, ph.p0)
         surface = state["free_surface"]
         if self.has("surface_tension"):
