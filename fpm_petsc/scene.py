@@ -315,6 +315,8 @@ def parse(text, path="<scene>"):
         if values["kind"] == "outflow" and values["pressure"] is None:
             raise SceneError(path, f"boundary[{k}].pressure", "is required for an outflow")
         boundaries.append(Boundary(**values))
+        raise SceneError(path, f"boundary[{k}]", "inflow and outflow boundaries are not "
+                                                 "supported yet by this version")
     particles = sections["particles"]
     if particles["smoothing_length"] < 2.0 * particles["spacing"]:
         raise SceneError(path, "particles.smoothing_length",

@@ -39,6 +39,10 @@ BAD = [
     (GOOD.replace("max = [1.0, 1.0]", "max = [0.0, 1.0]"), "body[0].max: must exceed min"),
     (GOOD.replace("[fluid]", "[fluid]\nviscosity = -1.0"), "fluid.viscosity: must be >= 0"),
     (GOOD.replace("[[wall]]", "[walls]"), "walls: unknown section"),
+    (GOOD + '[[boundary]]\nkind = "inflow"\npolyline = [[0.0, 0.0], [0.0, 1.0]]\n',
+     "boundary[0].velocity: is required for an inflow"),
+    (GOOD + '[[boundary]]\nkind = "outflow"\npolyline = [[0.0, 0.0], [0.0, 1.0]]\n'
+     'pressure = 0.0\n', "boundary[0]: inflow and outflow boundaries are not supported yet"),
 ]
 
 
