@@ -80,10 +80,7 @@ def check(comm, args):
         print(f"particles  {n_fluid} fluid, {n_wall} wall; spacing "
               f"{scene.particles['spacing']:g}, h {scene.particles['smoothing_length']:g}")
         print(f"effects    {', '.join(sim.effects)}")
-        stages = ["move", "distribute", "neighbours"] + \
-            [e for e in ("free_surface", "surface_tension") if e in sim.effects] + ["stencils"] + \
-            [e for e in ("viscosity", "gravity") if e in sim.effects] + ["pressure", "correction"]
-        print(f"stages     {', '.join(stages)}")
+        print(f"stages     {', '.join(sim.stepper.stage_names())}")
         print(f"pressure   {sim.solver_name}, rtol {scene.pressure['rtol']:g}")
         print(f"first dt   {sim.time_step():.3g} s; end time {scene.scene['end_time']:g} s")
         print(f"output     {sim.output}")

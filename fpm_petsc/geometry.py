@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .seeding import hashed_uniform
+from .seeding import hashed_uniform, index_share
 
 FLUID, WALL, INFLOW, OUTFLOW = 0, 1, 2, 3
 KIND_NAMES = {FLUID: "fluid", WALL: "wall", INFLOW: "inflow", OUTFLOW: "outflow"}
@@ -36,9 +36,6 @@ class Particles:
         return cls(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in
                       ("x", "v", "kind", "normal", "ids")})
 
-
-def _share(count, rank, size):
-    return np.arange(count * rank // size, count * (rank + 1) // size, dtype=np.int64)
 
 
 def _polygon(body):
@@ -205,7 +202,7 @@ def initial_particles(scene, rank=0, size=1):
     parts, offset = [], 0
     for body in scene.bodies:
         count, place = body_candidates(body, dx)
-        k = _share(count, rank, size)
+        k = index_share(count, rank, size)
         x, keep = place(k, p["layout"], p["jitter"], p["seed"] + offset)
         if scene.walls:
             _, near = distance_behind_walls(scene.walls, x)
@@ -221,7 +218,7 @@ def initial_particles(scene, rank=0, size=1):
         offset += count
     for wall in scene.walls:
         points, normals = wall_points(wall, dx)
-        k = _share(len(points), rank, size)
+        k = index_share(len(points), rank, size)
         parts.append(Particles(x=points[k], v=np.zeros((len(k), 2)),
                                kind=np.full(len(k), WALL, np.int8), normal=normals[k],
                                ids=offset + k))

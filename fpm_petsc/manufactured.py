@@ -13,7 +13,7 @@ import numpy as np
 from .neighbours import find_neighbours
 from .parallel import RCB, Halo, migrate
 from .pressure import PoissonSystem
-from .seeding import hashed_uniform
+from .seeding import hashed_uniform, index_share
 from .wls import DIRICHLET, INTERIOR, NEUMANN, derivative_stencils, poisson_rows
 
 SHAPES = ("square", "disk")
@@ -49,15 +49,12 @@ class Cloud:
         return {"x": self.x, "ids": self.ids, "kind": self.kind, "normal": self.normal}
 
 
-def _share(count, rank, size):
-    return np.arange(count * rank // size, count * (rank + 1) // size, dtype=np.int64)
-
 
 def square_part(n_side, rank=0, size=1, jitter=0.25, seed=1):
     """This rank's share of an n_side x n_side jittered lattice on [0, 1]^2 with its boundary
     particles on the sides (jittered along them) and the corners fixed."""
     dx = 1.0 / (n_side - 1)
-    k = _share(n_side * n_side, rank, size)
+    k = index_share(n_side * n_side, rank, size)
     i, j = k % n_side, k // n_side
     x = np.stack([i * dx, j * dx], axis=1)
     shift = jitter * dx * (2 * np.stack([hashed_uniform(seed, k, 0), hashed_uniform(seed, k, 1)],
@@ -84,13 +81,13 @@ def disk_part(n_side, rank=0, size=1, jitter=0.25, seed=1):
     """This rank's share of a jittered lattice (spacing 2 / (n_side - 1)) in the unit disk, kept
     half a spacing inside, and a ring of boundary particles on the circle at about the spacing."""
     dx = 2.0 / (n_side - 1)
-    k = _share(n_side * n_side, rank, size)
+    k = index_share(n_side * n_side, rank, size)
     x = np.stack([-1 + (k % n_side) * dx, -1 + (k // n_side) * dx], axis=1)
     x += jitter * dx * (2 * np.stack([hashed_uniform(seed, k, 0), hashed_uniform(seed, k, 1)],
                                      axis=1) - 1)
     inside = np.linalg.norm(x, axis=1) <= 1 - 0.5 * dx
     n_ring = int(round(2 * np.pi / dx))
-    r = _share(n_ring, rank, size)
+    r = index_share(n_ring, rank, size)
     angle = 2 * np.pi * r / n_ring
     ring = np.stack([np.cos(angle), np.sin(angle)], axis=1)
     ring_kind = np.where(ring[:, 1] > 0, DIRICHLET, NEUMANN).astype(np.int8)

@@ -1,5 +1,6 @@
-"""Counter-based random numbers: the value drawn for a particle depends only on the seed and
-the particle's index, so clouds are the same on any number of ranks."""
+"""Rank-count independent particle generation: each rank takes a contiguous share of the
+candidate indices, and counter-based random numbers make the value drawn for a particle depend
+only on the seed and its index, so clouds are the same on any number of ranks."""
 import numpy as np
 
 _MASK = np.uint64(0xFFFFFFFFFFFFFFFF)
@@ -23,3 +24,8 @@ def hashed_uniform(seed, index, stream=0):
     key = _splitmix64(np.uint64(seed) * np.uint64(1000003) + np.uint64(stream))
     bits = _splitmix64(index ^ key)
     return (bits >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
+def index_share(count, rank, size):
+    """The candidate indices [count rank / size, count (rank + 1) / size) of one rank."""
+    return np.arange(count * rank // size, count * (rank + 1) // size, dtype=np.int64)

@@ -122,6 +122,13 @@ class Stepper:
     def has(self, effect):
         return effect in self.effects
 
+    def stage_names(self):
+        """The stages of a step, in order: the fixed ones and those of the active effects."""
+        optional = ("free_surface", "surface_tension", "viscosity", "gravity")
+        order = ["move", "distribute", "neighbours", "free_surface", "surface_tension",
+                 "stencils", "viscosity", "gravity", "pressure", "correction"]
+        return [s for s in order if s not in optional or self.has(s)]
+
     # -- the step -----------------------------------------------------------------------------
 
     def step(self, state, dt):

@@ -1,7 +1,8 @@
 """Particle clouds for the tests, distributed over the communicator like a real run."""
 import numpy as np
 
-from fpm_petsc.manufactured import Cloud, _share
+from fpm_petsc.manufactured import Cloud
+from fpm_petsc.seeding import index_share
 from fpm_petsc.parallel import RCB, migrate
 from fpm_petsc.seeding import hashed_uniform
 from fpm_petsc.wls import INTERIOR
@@ -15,7 +16,7 @@ def random_points(n, seed, index=None, lo=0.0, hi=1.0, dim=2):
 
 def distributed_random_cloud(comm, n, seed=3, dim=2):
     """n random particles in the unit square (cube), spread over comm by RCB."""
-    ids = _share(n, comm.rank, comm.size)
+    ids = index_share(n, comm.rank, comm.size)
     x = random_points(n, seed, ids, dim=dim)
     rcb = RCB.build(comm, x)
     moved = migrate(comm, rcb.owner(x), {"x": x, "ids": ids})

@@ -3,7 +3,7 @@ import numpy as np
 from mpi4py import MPI
 
 from fpm_petsc.kernels import reference
-from fpm_petsc.manufactured import _share
+from fpm_petsc.seeding import index_share
 from fpm_petsc.parallel import RCB, Halo, global_max, global_min, global_sum, migrate, needs_rebalance
 
 from clouds import distributed_random_cloud, random_points
@@ -78,5 +78,5 @@ def test_reductions_on_a_rank_without_particles(comm):
 
 
 def test_share_covers_every_index_once(comm):
-    parts = [_share(101, r, 3) for r in range(3)]
+    parts = [index_share(101, r, 3) for r in range(3)]
     assert np.array_equal(np.concatenate(parts), np.arange(101))
