@@ -14,7 +14,8 @@ from . import __version__
 from .diagnostics import COLUMNS, measure
 from .geometry import FLUID, WALL, _winding_inside, distance_behind_walls, initial_particles
 from .io import write_particles
-from .parallel import RCB, global_max, migrate
+from .io.xdmf import write_index
+from .parallel import RCB, global_max, migrate, owned_offset
 from .pressure import make_solver
 from .scene import SceneError
 from .stepper import Physics, State, Stepper
@@ -99,6 +100,7 @@ class Simulation:
         self.stepper = Stepper(comm, self.physics, self.effects, scene.walls, self.solver)
         self.stepper.decomposition = rcb
         self._check_stencils()
+        self._snapshots = []  # (time, file, datasets) of the snapshots written, for the index
 
     def _check_stencils(self):
         """Every fluid particle must start with a full second-order neighbourhood (collective)."""
@@ -203,14 +205,22 @@ class Simulation:
                              f"t = {row['time']:.6g} (residual {info.pressure_residual:.2e})")
 
     def _snapshot(self, index):
+        """Particles into snapshots/particles_NNNNN.h5 (all ranks) and the XDMF index that
+        ParaView opens, particles.xdmf (rank 0). Vectors get a zero z, as ParaView wants."""
         s = self.state
-        fields = {"position": s["x"], "velocity": s["v"], "pressure": s["p"], "kind": s["kind"],
-                  "free_surface": s["free_surface"].astype(np.int8), "normal": s["normal"],
-                  "curvature": s["curvature"], "id": s["ids"],
-                  "rank": np.full(s.n, self.comm.rank, np.int32)}
-        write_particles(self.comm, os.path.join(self.output, "snapshots",
-                                                f"particles_{index:05d}.h5"),
-                        fields, attributes={"time": s.time, "step": s.step})
+        fields = {"position": _xyz(s["x"]), "velocity": _xyz(s["v"]), "pressure": s["p"],
+                  "kind": s["kind"], "free_surface": s["free_surface"].astype(np.int8),
+                  "normal": _xyz(s["normal"]), "curvature": s["curvature"], "id": s["ids"],
+                  "rank": np.full(s.n, self.comm.rank, np.int32),
+                  "vertex": owned_offset(self.comm, s.n)[0] + np.arange(s.n, dtype=np.int64)}
+        name = f"particles_{index:05d}.h5"
+        write_particles(self.comm, os.path.join(self.output, "snapshots", name), fields,
+                        attributes={"time": s.time, "step": s.step})
+        total = self.comm.allreduce(s.n)
+        self._snapshots.append((s.time, f"snapshots/{name}",
+                                {k: ((total,) + v.shape[1:], v.dtype) for k, v in fields.items()}))
+        if self.comm.rank == 0:
+            write_index(os.path.join(self.output, "particles.xdmf"), self._snapshots)
 
     def _summary(self, end, steps, wall):
         from .versions import petsc_version
@@ -235,6 +245,11 @@ class Simulation:
             with open(os.path.join(self.output, "summary.json"), "w") as f:
                 json.dump(summary, f, indent=1)
         return summary
+
+
+def _xyz(vectors):
+    """(n, 2) vectors as (n, 3) with z = 0."""
+    return np.concatenate([vectors, np.zeros((len(vectors), 1))], axis=1)
 
 
 class _CsvWriter:

@@ -52,7 +52,9 @@ def snapshots(directory):
     out = []
     for path in sorted(glob.glob(os.path.join(directory, "snapshots", "particles_*.h5"))):
         with h5py.File(path, "r") as f:
-            out.append({"time": float(f.attrs["time"]), **{k: f[k][()] for k in f}})
+            snap = {"time": float(f.attrs["time"]), **{k: f[k][()] for k in f}}
+            snap["position"] = snap["position"][:, :2]  # stored with z = 0 for ParaView
+            out.append(snap)
     return out
 
 

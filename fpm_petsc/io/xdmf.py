@@ -1,0 +1,50 @@
+"""The XDMF index that lets ParaView open all particle snapshots as one time series.
+
+Each snapshot is an HDF5 file (written in parallel, see hdf5.py); the index lists them as a
+temporal collection of poly-vertex grids. Only rank 0 writes it, from the counts and times it is
+given; it is rewritten after each snapshot through a temporary file, so a reader never sees a
+half-written index.
+"""
+import os
+from xml.sax.saxutils import quoteattr
+
+VECTORS = ("position", "velocity", "normal")
+
+
+def _item(path, name, shape, dtype):
+    number = "Int" if dtype.kind in "iub" else "Float"
+    precision = dtype.itemsize if number == "Float" else max(dtype.itemsize, 1)
+    dims = " ".join(str(d) for d in shape)
+    return (f'<DataItem Dimensions="{dims}" NumberType="{number}" Precision="{precision}" '
+            f'Format="HDF">{path}:/{name}</DataItem>')
+
+
+def write_index(path, snapshots):
+    """Write the XDMF file `path` for snapshots = [(time, h5 path relative to the index,
+    {dataset name: (shape, numpy dtype)})], each holding "position" (n, 3) and "vertex" (the
+    row numbers 0 .. n-1, the poly-vertex connectivity) (local: call on one rank)."""
+    grids = []
+    for time, h5, datasets in snapshots:
+        n = datasets["position"][0][0]
+        parts = [f'<Grid Name={quoteattr(f"t={time:.6g}")} GridType="Uniform">',
+                 f'<Time Value="{time:.12g}"/>',
+                 f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" '
+                 f'NodesPerElement="1">' + _item(h5, "vertex", *datasets["vertex"])
+                 + '</Topology>',
+                 '<Geometry GeometryType="XYZ">' + _item(h5, "position", *datasets["position"])
+                 + '</Geometry>']
+        for name, (shape, dtype) in sorted(datasets.items()):
+            if name in ("position", "vertex"):
+                continue
+            kind = "Vector" if name in VECTORS else "Scalar"
+            parts.append(f'<Attribute Name="{name}" AttributeType="{kind}" Center="Node">'
+                         + _item(h5, name, shape, dtype) + '</Attribute>')
+        parts.append('</Grid>')
+        grids.append("\n".join(parts))
+    text = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n<Domain>\n'
+            '<Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
+            + "\n".join(grids) + '\n</Grid>\n</Domain>\n</Xdmf>\n')
+    temporary = path + ".tmp"
+    with open(temporary, "w") as f:
+        f.write(text)
+    os.replace(temporary, path)
