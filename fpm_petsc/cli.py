@@ -22,6 +22,7 @@ def _parser():
     run.add_argument("--output", help="output directory (default: the scene's)")
     run.add_argument("--end-time", type=float, help="simulated time to stop at")
     run.add_argument("--solver", choices=("local", "krylov"), help="pressure solver")
+    run.add_argument("--restart", metavar="CHECKPOINT", help="continue from a checkpoint file")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
     check = commands.add_parser("check", help="validate a scene and print what would run")
     check.add_argument("scene", metavar="SCENE.toml")
@@ -43,7 +44,7 @@ def run(comm, args):
     try:
         scene = load(args.scene)
         sim = Simulation(comm, scene, solver=args.solver, end_time=args.end_time,
-                         output=args.output, quiet=args.quiet)
+                         output=args.output, quiet=args.quiet, restart=args.restart)
     except SceneError as error:
         return _fail(comm, str(error))
     if comm.rank == 0 and not args.quiet:

@@ -14,11 +14,12 @@ from . import __version__
 from .diagnostics import COLUMNS, measure
 from .geometry import FLUID, WALL, _winding_inside, distance_behind_walls, initial_particles
 from .io import write_particles
-from .io.xdmf import write_index
+from .io.checkpoint import read_checkpoint, write_checkpoint
+from .io.xdmf import entries_from_files, write_index
 from .parallel import RCB, global_max, migrate, owned_offset
 from .pressure import make_solver
 from .scene import SceneError
-from .stepper import Physics, State, Stepper
+from .stepper import STATE_FIELDS, Physics, State, Stepper
 from .wls import DegenerateStencilError, derivative_stencils
 
 
@@ -81,7 +82,8 @@ def _check_bodies(comm, scene, arrays):
 class Simulation:
     """The time loop over a scene (collective). Rank 0 writes the CSV, the summary and prints."""
 
-    def __init__(self, comm, scene, solver=None, end_time=None, output=None, quiet=False):
+    def __init__(self, comm, scene, solver=None, end_time=None, output=None, quiet=False,
+                 restart=None):
         self.comm = comm
         self.scene = scene
         self.solver_name = solver or scene.pressure["solver"]
@@ -89,7 +91,11 @@ class Simulation:
         self.output = output or scene.output["directory"]
         self.quiet = quiet
         self.physics = physics_of(scene)
-        self.state, rcb = initial_state(comm, scene)
+        self.next_output, self.snapshot_index, self.restarted = 0.0, 0, restart is not None
+        if restart is None:
+            self.state, rcb = initial_state(comm, scene)
+        else:
+            self.state, rcb, meta = self._restart(restart)
         self.effects = effects_of(comm, scene, self.state)
         pressure = scene.pressure
         self.solver = make_solver(self.solver_name, comm, rtol=pressure["rtol"],
@@ -101,6 +107,29 @@ class Simulation:
         self.stepper.decomposition = rcb
         self._check_stencils()
         self._snapshots = []  # (time, file, datasets) of the snapshots written, for the index
+        if restart is not None:
+            self.stepper.laplacian_diagonal = meta["laplacian_diagonal"]
+            self.next_output, self.snapshot_index = meta["next_output"], int(meta["snapshot"])
+            if comm.rank == 0:
+                self._snapshots = entries_from_files(self.output, self.snapshot_index)
+
+    def _restart(self, path):
+        """(state, decomposition, meta) from a checkpoint (collective)."""
+        try:
+            arrays, meta, rcb = read_checkpoint(self.comm, path, STATE_FIELDS)
+        except (OSError, KeyError) as error:
+            raise SceneError(path, "", f"cannot be read as a checkpoint ({error})") from None
+        state = State(arrays, time=float(meta["time"]), step=int(meta["step"]))
+        return state, rcb, meta
+
+    def checkpoint(self, state=None):
+        """Write a checkpoint of `state` (the current one by default) (collective)."""
+        state = state or self.state
+        meta = {"time": state.time, "step": state.step, "next_output": self.next_output,
+                "snapshot": self.snapshot_index,
+                "laplacian_diagonal": self.stepper.laplacian_diagonal or 0.0}
+        return write_checkpoint(self.comm, self.output, state.arrays, meta,
+                                self.stepper.decomposition, self.scene.checkpoint["keep"])
 
     def _check_stencils(self):
         """Every fluid particle must start with a full second-order neighbourhood (collective)."""
@@ -145,23 +174,26 @@ class Simulation:
     # -- the loop -----------------------------------------------------------------------------
 
     def run(self):
-        """Step to the end time; returns the summary (collective)."""
+        """Step to the end time; returns the summary (collective). Every run ends with a
+        checkpoint of its last good step."""
         comm = self.comm
         if comm.rank == 0:
             os.makedirs(os.path.join(self.output, "snapshots"), exist_ok=True)
         comm.Barrier()
         start = time.perf_counter()
-        writer = _CsvWriter(comm, os.path.join(self.output, "diagnostics.csv"))
+        writer = _CsvWriter(comm, os.path.join(self.output, "diagnostics.csv"),
+                            append=self.restarted)
         every = self.scene.output["every"]
-        next_output, snapshot = 0.0, 0
-        end = "completed"
-        steps = 0
+        cadence = self.scene.checkpoint
+        last_checkpoint = start
+        end, steps = "completed", 0
+        good = self._copy_state()
         try:
             while self.state.time < self.end_time - 1e-12 * self.end_time:
-                if self.state.time >= next_output - 1e-12:
-                    self._snapshot(snapshot)
-                    snapshot += 1
-                    next_output += every
+                if self.state.time >= self.next_output - 1e-12:
+                    self._snapshot(self.snapshot_index)
+                    self.snapshot_index += 1
+                    self.next_output += every
                 dt = min(self.time_step(), self.end_time - self.state.time)
                 if dt < self.scene.time["min_dt"]:
                     raise RunStopped(f"dt {dt:.3g} fell below time.min_dt at step "
@@ -171,19 +203,35 @@ class Simulation:
                 row = self._row(dt, info, time.perf_counter() - start)
                 writer.write(row)
                 self._check_health(row, info)
+                good = self._copy_state()
+                if self._checkpoint_due(cadence, last_checkpoint):
+                    self.checkpoint()
+                    last_checkpoint = time.perf_counter()
                 if not self.quiet and comm.rank == 0 and (
-                        self.state.time >= next_output - 1e-12 or steps == 1):
+                        self.state.time >= self.next_output - 1e-12 or steps == 1):
                     print(f"step {row['step']:6d}  t {row['time']:.5g}  dt {dt:.3g}  "
                           f"fluid {row['n_fluid']}  surface {row['n_free_surface']}  "
                           f"p-its {row['pressure_iterations']}  res {row['pressure_residual']:.1e}"
                           f"  max|v| {row['max_speed']:.3g}  wall {row['wall_seconds']:.1f} s",
                           flush=True)
-            self._snapshot(snapshot)
+            self._snapshot(self.snapshot_index)
+            self.snapshot_index += 1
         except RunStopped as error:
             end = str(error)
         finally:
             writer.close()
+        self.checkpoint(good)
         return self._summary(end, steps, time.perf_counter() - start)
+
+    def _copy_state(self):
+        return State({k: v.copy() for k, v in self.state.arrays.items()}, time=self.state.time,
+                     step=self.state.step)
+
+    def _checkpoint_due(self, cadence, last):
+        by_steps = cadence["every_steps"] and self.state.step % cadence["every_steps"] == 0
+        minutes = cadence["every_minutes"]
+        by_clock = minutes and (time.perf_counter() - last) / 60.0 >= minutes
+        return bool(self.comm.allreduce(bool(by_steps or by_clock), op=MPI.LOR))
 
     def _row(self, dt, info, wall):
         row = measure(self.comm, self.state, self.stepper.decomposition, self.physics)
@@ -253,13 +301,15 @@ def _xyz(vectors):
 
 
 class _CsvWriter:
-    """diagnostics.csv, written by rank 0 one row per step."""
+    """diagnostics.csv, written by rank 0 one row per step (appended to after a restart)."""
 
-    def __init__(self, comm, path):
-        self.file = open(path, "w", newline="") if comm.rank == 0 else None
+    def __init__(self, comm, path, append=False):
+        append = append and os.path.exists(path)
+        self.file = open(path, "a" if append else "w", newline="") if comm.rank == 0 else None
         if self.file:
             self.writer = csv.DictWriter(self.file, fieldnames=COLUMNS, extrasaction="ignore")
-            self.writer.writeheader()
+            if not append:
+                self.writer.writeheader()
 
     def write(self, row):
         if self.file:

@@ -4,7 +4,9 @@ Tests assert on reduced values, so every rank reaches the same verdict. Only ran
 Under MPI a failing test prints its report from the rank it failed on and aborts the job, so
 that no rank waits forever in a collective the failed rank will never reach.
 """
+import os
 import sys
+import tempfile
 
 import fpm_petsc  # noqa: F401  (puts Debian's petsc4py on the path)
 import pytest
@@ -31,6 +33,11 @@ def pytest_runtest_makereport(item, call):
 @pytest.hookimpl(trylast=True)
 def pytest_configure(config):
     config.addinivalue_line("markers", "serial: runs only in the serial pass (subprocesses)")
+    world = MPI.COMM_WORLD
+    if world.size > 1 and not config.option.basetemp:
+        # One temporary tree per rank: ranks cleaning a shared one race each other.
+        config.option.basetemp = os.path.join(tempfile.gettempdir(),
+                                              f"fpm-pytest-{os.getuid()}-rank{world.rank}")
     if MPI.COMM_WORLD.rank > 0:
         reporter = config.pluginmanager.get_plugin("terminalreporter")
         if reporter is not None:

@@ -48,3 +48,20 @@ def write_index(path, snapshots):
     with open(temporary, "w") as f:
         f.write(text)
     os.replace(temporary, path)
+
+
+def entries_from_files(directory, count):
+    """The index entries of the first `count` snapshots already in directory/snapshots (to go on
+    indexing them after a restart) (local)."""
+    import h5py
+
+    entries = []
+    for index in range(count):
+        name = f"snapshots/particles_{index:05d}.h5"
+        path = os.path.join(directory, name)
+        if not os.path.exists(path):
+            continue
+        with h5py.File(path, "r") as f:
+            entries.append((float(f.attrs["time"]), name,
+                            {k: (f[k].shape, f[k].dtype) for k in f}))
+    return entries

@@ -1,0 +1,92 @@
+"""Checkpoint and restart: continuing from a checkpoint reproduces the uninterrupted run."""
+import csv
+import os
+
+import numpy as np
+from mpi4py import MPI
+
+from fpm_petsc.diagnostics import COLUMNS
+from fpm_petsc.scene import parse
+from fpm_petsc.simulation import Simulation
+
+HEXAGON = """
+[scene]
+name = "hexagon"
+dimension = 2
+end_time = 0.1
+[fluid]
+viscosity = 0.1
+surface_tension = 1.0
+[particles]
+spacing = 0.1
+smoothing_length = 0.31
+layout = "jittered"
+[[body]]
+shape = "regular_polygon"
+center = [0.0, 0.0]
+circumradius = 0.8
+sides = 6
+[pressure]
+rtol = 1e-12
+[time]
+max_dt = 0.01
+[checkpoint]
+every_steps = 5
+keep = 2
+"""
+COMPARED = [c for c in COLUMNS if c not in ("wall_seconds",)]
+SOLVER = ("pressure_iterations", "pressure_residual")  # differ with the rank count
+
+
+def _rows(comm, directory):
+    rows = None
+    if comm.rank == 0:
+        with open(os.path.join(directory, "diagnostics.csv")) as f:
+            rows = [{c: float(r[c]) for c in COMPARED} for r in csv.DictReader(f)]
+    return comm.bcast(rows, root=0)
+
+
+def _same(a, b, rtol, skip=()):
+    return all(np.isclose(x[c], y[c], rtol=rtol, atol=rtol * 1e-3) or
+               (np.isnan(x[c]) and np.isnan(y[c]))
+               for x, y in zip(a, b) for c in COMPARED if c not in skip)
+
+
+def test_restart_on_the_same_ranks_continues_exactly(comm, tmp_path):
+    base = comm.bcast(str(tmp_path), root=0)
+    scene = parse(HEXAGON, "hexagon.toml")
+    Simulation(comm, scene, output=os.path.join(base, "full"), quiet=True).run()
+    full = _rows(comm, os.path.join(base, "full"))
+    checkpoint = os.path.join(base, "full", "checkpoints", "step_0000005.h5")
+    assert sorted(os.listdir(os.path.dirname(checkpoint))) == ["step_0000005.h5",
+                                                               "step_0000010.h5"]
+    resumed = Simulation(comm, scene, output=os.path.join(base, "resumed"), quiet=True,
+                         restart=checkpoint)
+    assert resumed.state.step == 5
+    resumed.run()
+    again = _rows(comm, os.path.join(base, "resumed"))
+    assert [r["step"] for r in again] == [6, 7, 8, 9, 10]
+    assert _same(again, full[5:], rtol=1e-12)
+    # On one rank from the same checkpoint: the same to solver tolerance.
+    if comm.size > 1:
+        serial = Simulation(MPI.COMM_SELF, scene, output=os.path.join(base, f"serial{comm.rank}"),
+                            quiet=True, restart=checkpoint)
+        serial.run()
+        assert _same(_rows(MPI.COMM_SELF, os.path.join(base, f"serial{comm.rank}")), full[5:],
+                     rtol=1e-7, skip=SOLVER)
+
+
+def test_an_interrupted_checkpoint_leaves_the_previous_one_loadable(comm, tmp_path):
+    base = comm.bcast(str(tmp_path), root=0)
+    scene = parse(HEXAGON.replace("end_time = 0.1", "end_time = 0.05"), "hexagon.toml")
+    sim = Simulation(comm, scene, output=base, quiet=True)
+    sim.run()
+    good = os.path.join(base, "checkpoints", "step_0000005.h5")
+    # A crash mid-write leaves only the temporary file of the next checkpoint, half written.
+    if comm.rank == 0:
+        with open(os.path.join(base, "checkpoints", "step_0000006.h5.tmp"), "wb") as f:
+            f.write(b"\\x89HDF\\r\\n half a file")
+    comm.Barrier()
+    resumed = Simulation(comm, scene, output=base, quiet=True, restart=good)
+    assert resumed.state.step == 5 and abs(resumed.state.time - 0.05) < 1e-12
+    assert comm.allreduce(resumed.state.n) == comm.allreduce(sim.state.n)
