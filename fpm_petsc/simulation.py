@@ -5,6 +5,7 @@ import csv
 import json
 import math
 import os
+import signal
 import time
 
 import numpy as np
@@ -188,6 +189,7 @@ class Simulation:
         last_checkpoint = start
         end, steps = "completed", 0
         good = self._copy_state()
+        signals = _SignalFlag()
         try:
             while self.state.time < self.end_time - 1e-12 * self.end_time:
                 if self.state.time >= self.next_output - 1e-12:
@@ -197,13 +199,18 @@ class Simulation:
                 dt = min(self.time_step(), self.end_time - self.state.time)
                 if dt < self.scene.time["min_dt"]:
                     raise RunStopped(f"dt {dt:.3g} fell below time.min_dt at step "
-                                     f"{self.state.step}, t = {self.state.time:.6g}")
+                                     f"{self.state.step}, t = {self.state.time:.6g}; "
+                                     f"{self._culprit()}")
                 info = self.stepper.step(self.state, dt)
                 steps += 1
                 row = self._row(dt, info, time.perf_counter() - start)
                 writer.write(row)
                 self._check_health(row, info)
                 good = self._copy_state()
+                caught = comm.allreduce(signals.caught, op=MPI.MAX)
+                if caught:
+                    raise RunStopped(f"stopped by {signal.Signals(caught).name} after step "
+                                     f"{self.state.step}, t = {self.state.time:.6g}")
                 if self._checkpoint_due(cadence, last_checkpoint):
                     self.checkpoint()
                     last_checkpoint = time.perf_counter()
@@ -220,6 +227,7 @@ class Simulation:
             end = str(error)
         finally:
             writer.close()
+            signals.restore()
         self.checkpoint(good)
         return self._summary(end, steps, time.perf_counter() - start)
 
@@ -247,10 +255,28 @@ class Simulation:
         if not all(math.isfinite(float(v)) for v in values):
             bad = [c for c in COLUMNS if c != "front_x" and not math.isfinite(float(row[c]))]
             raise RunStopped(f"non-finite {', '.join(bad)} at step {row['step']}, "
-                             f"t = {row['time']:.6g}")
+                             f"t = {row['time']:.6g}; {self._culprit()}")
         if not info.pressure_converged:
             raise RunStopped(f"the pressure solver did not converge at step {row['step']}, "
-                             f"t = {row['time']:.6g} (residual {info.pressure_residual:.2e})")
+                             f"t = {row['time']:.6g} (residual {info.pressure_residual:.2e}); "
+                             f"{self._culprit()}")
+
+    def _culprit(self):
+        """'particle ID at (x, y), speed S': the fastest fluid particle, a non-finite one first
+        (collective)."""
+        s = self.state
+        fluid = s["kind"] == FLUID
+        speed = np.linalg.norm(s["v"], axis=1)
+        speed = np.where(np.isfinite(speed) & np.isfinite(s["p"]), speed, np.inf)
+        speed = np.where(fluid, speed, -1.0)
+        k = int(np.argmax(speed)) if s.n else -1
+        mine = (float(speed[k]) if k >= 0 else -2.0, self.comm.rank)
+        best = self.comm.allreduce(mine, op=MPI.MAXLOC)
+        text = None
+        if self.comm.rank == best[1] and k >= 0:
+            x = s["x"][k]
+            text = f"particle {int(s['ids'][k])} at ({x[0]:.6g}, {x[1]:.6g}), speed {speed[k]:.3g}"
+        return self.comm.bcast(text, root=best[1]) or "no fluid particle"
 
     def _snapshot(self, index):
         """Particles into snapshots/particles_NNNNN.h5 (all ranks) and the XDMF index that
@@ -293,6 +319,27 @@ class Simulation:
             with open(os.path.join(self.output, "summary.json"), "w") as f:
                 json.dump(summary, f, indent=1)
         return summary
+
+
+class _SignalFlag:
+    """SIGINT and SIGTERM (Ctrl-C, a batch system's end of time) only set a flag: the run
+    finishes its step, writes a checkpoint and stops cleanly. The handlers are put back after."""
+
+    def __init__(self):
+        self.caught = 0
+        self._previous = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous[sig] = signal.signal(sig, self._catch)
+            except ValueError:  # not the main thread: leave signals alone
+                pass
+
+    def _catch(self, number, frame):
+        self.caught = int(number)
+
+    def restore(self):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
 
 
 def _xyz(vectors):

@@ -1,0 +1,87 @@
+"""A run that goes wrong stops cleanly: the reason (step, time, particle) in summary.json, a
+loadable checkpoint of the last good step, no rank left waiting."""
+import json
+import os
+
+from fpm_petsc.io.checkpoint import read_checkpoint
+from fpm_petsc.scene import parse
+from fpm_petsc.simulation import Simulation
+from fpm_petsc.stepper import STATE_FIELDS
+
+UNSTABLE = """
+[scene]
+name = "unstable"
+dimension = 2
+end_time = 2.0
+[fluid]
+surface_tension = 1.0
+[particles]
+spacing = 0.1
+smoothing_length = 0.31
+layout = "jittered"
+[[body]]
+shape = "box"
+min = [-0.5, -0.5]
+max = [0.5, 0.5]
+[time]
+max_dt = 0.2
+cfl = 1.0
+capillary_factor = 20.0   # 100 times the stable capillary step
+"""
+
+
+RESTING = """
+[scene]
+name = "resting"
+dimension = 2
+end_time = 1000.0
+[fluid]
+viscosity = 0.1
+surface_tension = 1.0
+[particles]
+spacing = 0.1
+smoothing_length = 0.31
+layout = "lattice"
+[[body]]
+shape = "disk"
+center = [0.0, 0.0]
+radius = 1.0
+[time]
+max_dt = 0.01
+[output]
+every = 1000.0
+"""
+
+
+def test_a_diverging_run_stops_with_its_reason_and_a_checkpoint(comm, tmp_path):
+    out = comm.bcast(str(tmp_path), root=0)
+    summary = Simulation(comm, parse(UNSTABLE, "unstable.toml"), output=out, quiet=True).run()
+    assert summary["end"] != "completed"
+    assert "at step" in summary["end"] and "particle" in summary["end"]
+    if comm.rank == 0:
+        with open(os.path.join(out, "summary.json")) as f:
+            assert json.load(f)["end"] == summary["end"]
+    checkpoints = comm.bcast(sorted(os.listdir(os.path.join(out, "checkpoints"))), root=0)
+    assert checkpoints
+    arrays, meta, _ = read_checkpoint(comm, os.path.join(out, "checkpoints", checkpoints[-1]),
+                                      STATE_FIELDS)
+    assert meta["step"] <= summary["steps"] and all(len(a) == len(arrays["ids"])
+                                                   for a in arrays.values())
+
+
+def test_sigterm_finishes_the_step_and_writes_a_checkpoint(comm, tmp_path):
+    import signal
+    import threading
+
+    out = comm.bcast(str(tmp_path), root=0)
+    scene = parse(RESTING, "long.toml")
+    sim = Simulation(comm, scene, output=out, quiet=True)
+    if comm.rank == 0:  # as a batch system would, a while into the run
+        threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
+    summary = sim.run()
+    assert summary["end"].startswith("stopped by SIGTERM after step")
+    assert 0 < summary["steps"] and summary["time"] < 1000.0
+    step = summary["steps"]
+    path = os.path.join(out, "checkpoints", f"step_{step:07d}.h5")
+    assert comm.bcast(os.path.exists(path), root=0)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers put back
