@@ -1,9 +1,10 @@
-"""The command line: `fpm-petsc run SCENE`, `fpm-petsc check SCENE`, `fpm-petsc info`.
+"""The command line: `fpm-petsc run SCENE`, `check SCENE`, `plot DIR`, `export DIR`, `info`.
 
 Arguments that start with a single dash and are not the program's own go to the PETSc options
 database unchanged (-log_view, -fpm_pressure_ksp_type bcgs, ...). Only rank 0 prints.
 """
 import argparse
+import os
 import sys
 
 from . import __version__
@@ -26,7 +27,43 @@ def _parser():
     run.add_argument("--quiet", action="store_true", help="no progress lines")
     check = commands.add_parser("check", help="validate a scene and print what would run")
     check.add_argument("scene", metavar="SCENE.toml")
+    plot = commands.add_parser("plot", help="PNGs of a run: particles and diagnostics")
+    plot.add_argument("directory", metavar="DIR")
+    plot.add_argument("--field", default="pressure",
+                      help="pressure, speed, curvature, free_surface, kind, rank, ...")
+    plot.add_argument("--times", type=float, nargs="+", help="simulated times to show")
+    export = commands.add_parser("export", help="convert a run's snapshots for other tools")
+    export.add_argument("directory", metavar="DIR")
+    export.add_argument("--format", choices=("vtu",), default="vtu")
     return parser
+
+
+def plot(comm, args):
+    """Write particles_FIELD.png and diagnostics.png into the run's directory (rank 0)."""
+    from .plotting import plot_run
+
+    if comm.rank == 0:
+        try:
+            paths = plot_run(args.directory, args.field, args.times)
+        except (OSError, ValueError, KeyError) as error:
+            return _fail(comm, f"{args.directory}: cannot plot ({error})")
+        print("\n".join(paths))
+    return 0
+
+
+def export(comm, args):
+    """Convert each snapshot of the run into DIR/vtu/particles_NNNNN.vtu (rank 0)."""
+    from .io.results import export_vtu
+
+    if comm.rank == 0:
+        try:
+            written = export_vtu(args.directory)
+        except (OSError, ValueError, KeyError) as error:
+            return _fail(comm, f"{args.directory}: cannot export ({error})")
+        if not written:
+            return _fail(comm, f"{args.directory}: no snapshots to export")
+        print(f"{len(written)} files in {os.path.dirname(written[0][1])}")
+    return 0
 
 
 def _fail(comm, message):
@@ -122,7 +159,8 @@ def main(argv=None):
     _init_petsc(rest)
     from mpi4py import MPI
 
-    commands = {"info": lambda comm, _: info(comm), "run": run, "check": check}
+    commands = {"info": lambda comm, _: info(comm), "run": run, "check": check, "plot": plot,
+                "export": export}
     return commands[args.command](MPI.COMM_WORLD, args)
 
 

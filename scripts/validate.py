@@ -9,8 +9,6 @@ against sigma / R_eq, particle snapshots) into --output.
     .venv/bin/python scripts/validate.py --output out/validation [--solver local] [--cases dam_break]
 """
 import argparse
-import csv
-import glob
 import json
 import math
 import os
@@ -18,6 +16,10 @@ import subprocess
 import sys
 
 import numpy as np
+
+import fpm_petsc  # noqa: F401
+from fpm_petsc.io.results import read_diagnostics, read_snapshot, snapshot_paths
+from fpm_petsc.plotting import plot_particles
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # The project's shared reference data, or the copy kept beside this script.
@@ -39,23 +41,8 @@ def run_case(name, solver, output, ranks):
     subprocess.run(command, env=env, check=False)
 
 
-def read_diagnostics(directory):
-    with open(os.path.join(directory, "diagnostics.csv")) as f:
-        rows = list(csv.DictReader(f))
-    return {k: np.array([float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows])
-            for k in rows[0]}
-
-
 def snapshots(directory):
-    import h5py
-
-    out = []
-    for path in sorted(glob.glob(os.path.join(directory, "snapshots", "particles_*.h5"))):
-        with h5py.File(path, "r") as f:
-            snap = {"time": float(f.attrs["time"]), **{k: f[k][()] for k in f}}
-            snap["position"] = snap["position"][:, :2]  # stored with z = 0 for ParaView
-            out.append(snap)
-    return out
+    return [read_snapshot(p) for p in snapshot_paths(directory)]
 
 
 def _at(snaps, t):
@@ -189,21 +176,10 @@ def figures(results, output):
         paths["drop_pressure"] = _save(fig, output, "drop_pressure.png")
     for n, r in results.items():
         snaps = r["snapshots"]
-        if not snaps:
-            continue
-        picks = [snaps[int(k)] for k in np.linspace(0, len(snaps) - 1, 4)]
-        fig, axes = plt.subplots(1, 4, figsize=(16, 4.2))
-        for ax, s in zip(axes, picks):
-            fluid = s["kind"] == 0
-            x = s["position"]
-            ax.scatter(x[~fluid, 0], x[~fluid, 1], s=2, c="grey")
-            art = ax.scatter(x[fluid, 0], x[fluid, 1], s=4, c=s["pressure"][fluid], cmap="viridis")
-            ax.set_aspect("equal")
-            ax.set_title(f"t = {s['time']:.3g}")
-            fig.colorbar(art, ax=ax, shrink=0.7, label="pressure")
-        fig.suptitle(n)
-        fig.tight_layout()
-        paths[f"{n}_particles"] = _save(fig, output, f"{n}_particles.png")
+        if snaps:
+            picks = [snaps[int(k)] for k in np.linspace(0, len(snaps) - 1, 4)]
+            plot_particles(picks, "pressure", os.path.join(output, f"{n}_particles.png"), n)
+            paths[f"{n}_particles"] = f"{n}_particles.png"
     return paths
 
 

@@ -71,3 +71,24 @@ def test_a_run_writes_the_contracted_outputs(comm, tmp_path):
             for attribute in grid.findall("Attribute"):
                 name = attribute.find("DataItem").text.split(":/")[1]
                 assert f[name].shape[0] == n
+
+
+def test_plot_and_export_read_what_the_ranks_wrote(comm, tmp_path):
+    import meshio
+
+    from fpm_petsc.io.results import export_vtu
+    from fpm_petsc.plotting import plot_run
+
+    out = comm.bcast(str(tmp_path), root=0)
+    summary = Simulation(comm, parse(DROP, "drop.toml"), output=out, quiet=True).run()
+    ok = True
+    if comm.rank == 0:
+        pictures = plot_run(out, "speed")
+        ok &= all(os.path.getsize(p) > 1000 for p in pictures)
+        written = export_vtu(out)
+        ok &= len(written) == 4
+        mesh = meshio.read(written[-1][1])
+        ok &= len(mesh.points) == summary["particles"]["fluid"]
+        ok &= {"pressure", "velocity", "id", "free_surface"} <= set(mesh.point_data)
+        ok &= len(np.unique(mesh.point_data["id"])) == len(mesh.points)
+    assert comm.bcast(bool(ok), root=0)
