@@ -66,7 +66,6 @@ SECTIONS = {
         _f("detect_every", "int", 10, low=1, help="steps between full free-surface searches"),
         _f("fallback_eigenvalue", "float", 2e-4, low=0.0,
            help="below it a stencil falls back to a linear gradient and no Laplacian"),
-        _f("management", "bool", False, help="fill holes and merge crowded particles"),
     ],
     "pressure": [
         _f("solver", "str", "krylov", choices=("krylov", "local")),
@@ -91,7 +90,8 @@ SECTIONS = {
     "output": [
         _f("directory", "str", None, help="relative to the working directory"),
         _f("every", "float", None, low=0.0, low_open=True, help="s between particle snapshots"),
-        _f("fields", "str_list", ("velocity", "pressure", "free_surface", "normal", "curvature")),
+        _f("fields", "str_list", ("velocity", "pressure", "free_surface", "normal", "curvature"),
+           help="fields in the snapshots, besides position, kind, id and rank"),
     ],
     "checkpoint": [
         _f("every_steps", "int", None, low=1),
@@ -99,6 +99,8 @@ SECTIONS = {
         _f("keep", "int", 3, low=1),
     ],
 }
+
+SNAPSHOT_FIELDS = ("velocity", "pressure", "free_surface", "normal", "curvature")
 
 BODY_FIELDS = {
     "box": [_f("min", "vector", required=True), _f("max", "vector", required=True)],
@@ -317,6 +319,10 @@ def parse(text, path="<scene>"):
         boundaries.append(Boundary(**values))
         raise SceneError(path, f"boundary[{k}]", "inflow and outflow boundaries are not "
                                                  "supported yet by this version")
+    unknown = set(sections["output"]["fields"]) - set(SNAPSHOT_FIELDS)
+    if unknown:
+        raise SceneError(path, "output.fields", f"unknown field {sorted(unknown)[0]!r} (known: "
+                                                f"{', '.join(SNAPSHOT_FIELDS)})")
     particles = sections["particles"]
     if particles["smoothing_length"] < 2.0 * particles["spacing"]:
         raise SceneError(path, "particles.smoothing_length",

@@ -34,7 +34,8 @@ def physics_of(scene):
     return Physics(rho=f["density"], mu=f["viscosity"], sigma=f["surface_tension"],
                    gravity=np.array(f["gravity"], dtype=np.float64), p0=f["ambient_pressure"],
                    h=p["smoothing_length"], spacing=p["spacing"], alpha=p["alpha"],
-                   beta=p["surface_circle"], fallback_eigenvalue=p["fallback_eigenvalue"],
+                   beta=p["surface_circle"], detect_every=p["detect_every"],
+                   fallback_eigenvalue=p["fallback_eigenvalue"],
                    no_slip=no_slip)
 
 
@@ -282,11 +283,13 @@ class Simulation:
         """Particles into snapshots/particles_NNNNN.h5 (all ranks) and the XDMF index that
         ParaView opens, particles.xdmf (rank 0). Vectors get a zero z, as ParaView wants."""
         s = self.state
-        fields = {"position": _xyz(s["x"]), "velocity": _xyz(s["v"]), "pressure": s["p"],
-                  "kind": s["kind"], "free_surface": s["free_surface"].astype(np.int8),
-                  "normal": _xyz(s["normal"]), "curvature": s["curvature"], "id": s["ids"],
-                  "rank": np.full(s.n, self.comm.rank, np.int32),
-                  "vertex": owned_offset(self.comm, s.n)[0] + np.arange(s.n, dtype=np.int64)}
+        chosen = {"velocity": _xyz(s["v"]), "pressure": s["p"],
+                  "free_surface": s["free_surface"].astype(np.int8),
+                  "normal": _xyz(s["normal"]), "curvature": s["curvature"]}
+        fields = {k: v for k, v in chosen.items() if k in self.scene.output["fields"]}
+        fields.update(position=_xyz(s["x"]), kind=s["kind"], id=s["ids"],
+                      rank=np.full(s.n, self.comm.rank, np.int32),
+                      vertex=owned_offset(self.comm, s.n)[0] + np.arange(s.n, dtype=np.int64))
         name = f"particles_{index:05d}.h5"
         write_particles(self.comm, os.path.join(self.output, "snapshots", name), fields,
                         attributes={"time": s.time, "step": s.step})

@@ -102,6 +102,7 @@ class Physics:
     spacing: float
     alpha: float
     beta: float
+    detect_every: int
     fallback_eigenvalue: float
     no_slip: bool
 
@@ -238,13 +239,22 @@ class Stepper:
         local.active = active
 
     def _free_surface(self, state, local):
-        """Flags and outward normals of the owned fluid particles on the free surface."""
+        """Flags and outward normals of the owned fluid particles on the free surface. Every
+        detect_every steps (and the first) all fluid particles are tested, in between only those
+        on or next to the last step's surface."""
         ph = self.physics
-        fluid = np.flatnonzero(state["kind"] == FLUID)
-        flags = detect(local.x, fluid, local.fluid_l, local.kind == WALL, local.normal,
+        fluid = state["kind"] == FLUID
+        if state.step % ph.detect_every == 0:
+            candidates = np.flatnonzero(fluid)
+        else:
+            was = local.halo.extend(state["free_surface"])
+            nbrs = local.neighbours
+            near = np.bincount(nbrs.rows(), weights=was[nbrs.idx], minlength=state.n) > 0
+            candidates = np.flatnonzero(fluid & (near | state["free_surface"]))
+        flags = detect(local.x, candidates, local.fluid_l, local.kind == WALL, local.normal,
                        ph.beta * ph.h)
         surface = np.zeros(state.n, dtype=bool)
-        surface[fluid[flags]] = True
+        surface[candidates[flags]] = True
         normals = moment_normals(local.x, local.neighbours, local.fluid_l, ph.h, ph.alpha)
         state.arrays["free_surface"] = surface
         state.arrays["normal"] = np.where(surface[:, None], normals,
