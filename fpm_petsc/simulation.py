@@ -16,7 +16,7 @@ from .diagnostics import COLUMNS, measure
 from .geometry import FLUID, WALL, _winding_inside, distance_behind_walls, initial_particles
 from .io import write_particles
 from .io.checkpoint import read_checkpoint, write_checkpoint
-from .io.xdmf import entries_from_files, write_index
+from .io.xdmf import entries_from_files, write_index, write_single
 from .parallel import RCB, global_max, migrate, owned_offset
 from .pressure import make_solver
 from .scene import SceneError
@@ -189,6 +189,7 @@ class Simulation:
         cadence = self.scene.checkpoint
         last_checkpoint = start
         end, steps = "completed", 0
+        t_start = self.state.time
         good = self._copy_state()
         signals = _SignalFlag()
         try:
@@ -220,8 +221,8 @@ class Simulation:
                     print(f"step {row['step']:6d}  t {row['time']:.5g}  dt {dt:.3g}  "
                           f"fluid {row['n_fluid']}  surface {row['n_free_surface']}  "
                           f"p-its {row['pressure_iterations']}  res {row['pressure_residual']:.1e}"
-                          f"  max|v| {row['max_speed']:.3g}  wall {row['wall_seconds']:.1f} s",
-                          flush=True)
+                          f"  max|v| {row['max_speed']:.3g}  wall {row['wall_seconds']:.1f} s"
+                          f"  left ~{self._eta(row, t_start):.0f} s", flush=True)
             self._snapshot(self.snapshot_index)
             self.snapshot_index += 1
         except RunStopped as error:
@@ -231,6 +232,11 @@ class Simulation:
             signals.restore()
         self.checkpoint(good)
         return self._summary(end, steps, time.perf_counter() - start)
+
+    def _eta(self, row, t_start):
+        """Wall seconds left at the average rate so far."""
+        done = row["time"] - t_start
+        return row["wall_seconds"] * (self.end_time - row["time"]) / done if done > 0 else 0.0
 
     def _copy_state(self):
         return State({k: v.copy() for k, v in self.state.arrays.items()}, time=self.state.time,
@@ -281,7 +287,9 @@ class Simulation:
 
     def _snapshot(self, index):
         """Particles into snapshots/particles_NNNNN.h5 (all ranks) and the XDMF index that
-        ParaView opens, particles.xdmf (rank 0). Vectors get a zero z, as ParaView wants."""
+        ParaView opens, particles.xdmf, with one XDMF file per snapshot beside it for tools
+        that read single grids, such as meshio (rank 0). Vectors get a zero z, as ParaView
+        wants."""
         s = self.state
         chosen = {"velocity": _xyz(s["v"]), "pressure": s["p"],
                   "free_surface": s["free_surface"].astype(np.int8),
@@ -298,6 +306,9 @@ class Simulation:
                                 {k: ((total,) + v.shape[1:], v.dtype) for k, v in fields.items()}))
         if self.comm.rank == 0:
             write_index(os.path.join(self.output, "particles.xdmf"), self._snapshots)
+            time_, _, datasets = self._snapshots[-1]
+            write_single(os.path.join(self.output, "snapshots", name.replace(".h5", ".xdmf")),
+                         time_, name, datasets)
 
     def _summary(self, end, steps, wall):
         from .versions import petsc_version

@@ -6,6 +6,7 @@ import os
 import xml.etree.ElementTree as ElementTree
 
 import h5py
+import meshio
 import numpy as np
 
 from fpm_petsc.diagnostics import COLUMNS
@@ -71,11 +72,14 @@ def test_a_run_writes_the_contracted_outputs(comm, tmp_path):
             for attribute in grid.findall("Attribute"):
                 name = attribute.find("DataItem").text.split(":/")[1]
                 assert f[name].shape[0] == n
+            # The same snapshot through its own XDMF file, with meshio.
+            mesh = meshio.read(os.path.join(out, h5.replace(".h5", ".xdmf")))
+            assert np.array_equal(mesh.points, f["position"][()])
+            for name in ("velocity", "pressure", "id", "curvature"):
+                assert np.array_equal(mesh.point_data[name], f[name][()])
 
 
 def test_plot_and_export_read_what_the_ranks_wrote(comm, tmp_path):
-    import meshio
-
     from fpm_petsc.io.results import export_vtu
     from fpm_petsc.plotting import plot_run
 

@@ -19,35 +19,47 @@ def _item(path, name, shape, dtype):
             f'Format="HDF">{path}:/{name}</DataItem>')
 
 
+def _grid(time, h5, datasets, with_time=True):
+    """One snapshot as an XDMF poly-vertex grid (its time as a Time element, for collections)."""
+    n = datasets["position"][0][0]
+    parts = [f'<Grid Name={quoteattr(f"t={time:.6g}")} GridType="Uniform">']
+    if with_time:
+        parts.append(f'<Time Value="{time:.12g}"/>')
+    parts += [f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" '
+             f'NodesPerElement="1">' + _item(h5, "vertex", *datasets["vertex"]) + '</Topology>',
+             '<Geometry GeometryType="XYZ">' + _item(h5, "position", *datasets["position"])
+             + '</Geometry>']
+    for name, (shape, dtype) in sorted(datasets.items()):
+        if name in ("position", "vertex"):
+            continue
+        kind = "Vector" if name in VECTORS else "Scalar"
+        parts.append(f'<Attribute Name="{name}" AttributeType="{kind}" Center="Node">'
+                     + _item(h5, name, shape, dtype) + '</Attribute>')
+    parts.append('</Grid>')
+    return "\n".join(parts)
+
+
+def _write(path, body):
+    temporary = path + ".tmp"
+    with open(temporary, "w") as f:
+        f.write('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n<Domain>\n' + body
+                + '\n</Domain>\n</Xdmf>\n')
+    os.replace(temporary, path)
+
+
 def write_index(path, snapshots):
     """Write the XDMF file `path` for snapshots = [(time, h5 path relative to the index,
     {dataset name: (shape, numpy dtype)})], each holding "position" (n, 3) and "vertex" (the
     row numbers 0 .. n-1, the poly-vertex connectivity) (local: call on one rank)."""
-    grids = []
-    for time, h5, datasets in snapshots:
-        n = datasets["position"][0][0]
-        parts = [f'<Grid Name={quoteattr(f"t={time:.6g}")} GridType="Uniform">',
-                 f'<Time Value="{time:.12g}"/>',
-                 f'<Topology TopologyType="Polyvertex" NumberOfElements="{n}" '
-                 f'NodesPerElement="1">' + _item(h5, "vertex", *datasets["vertex"])
-                 + '</Topology>',
-                 '<Geometry GeometryType="XYZ">' + _item(h5, "position", *datasets["position"])
-                 + '</Geometry>']
-        for name, (shape, dtype) in sorted(datasets.items()):
-            if name in ("position", "vertex"):
-                continue
-            kind = "Vector" if name in VECTORS else "Scalar"
-            parts.append(f'<Attribute Name="{name}" AttributeType="{kind}" Center="Node">'
-                         + _item(h5, name, shape, dtype) + '</Attribute>')
-        parts.append('</Grid>')
-        grids.append("\n".join(parts))
-    text = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n<Domain>\n'
-            '<Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
-            + "\n".join(grids) + '\n</Grid>\n</Domain>\n</Xdmf>\n')
-    temporary = path + ".tmp"
-    with open(temporary, "w") as f:
-        f.write(text)
-    os.replace(temporary, path)
+    grids = [_grid(*snapshot) for snapshot in snapshots]
+    _write(path, '<Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
+           + "\n".join(grids) + '\n</Grid>')
+
+
+def write_single(path, time, h5, datasets):
+    """An XDMF file for one snapshot (one grid without a Time element: what meshio.read
+    opens; the time is in the grid's name) (local)."""
+    _write(path, _grid(time, h5, datasets, with_time=False))
 
 
 def entries_from_files(directory, count):
