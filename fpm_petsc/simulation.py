@@ -195,7 +195,8 @@ class Simulation:
         try:
             while self.state.time < self.end_time - 1e-12 * self.end_time:
                 if self.state.time >= self.next_output - 1e-12:
-                    self._snapshot(self.snapshot_index)
+                    with self.stepper.timers("output"):
+                        self._snapshot(self.snapshot_index)
                     self.snapshot_index += 1
                     self.next_output += every
                 dt = min(self.time_step(), self.end_time - self.state.time)
@@ -205,8 +206,9 @@ class Simulation:
                                      f"{self._culprit()}")
                 info = self.stepper.step(self.state, dt)
                 steps += 1
-                row = self._row(dt, info, time.perf_counter() - start)
-                writer.write(row)
+                with self.stepper.timers("diagnostics"):
+                    row = self._row(dt, info, time.perf_counter() - start)
+                    writer.write(row)
                 self._check_health(row, info)
                 good = self._copy_state()
                 caught = comm.allreduce(signals.caught, op=MPI.MAX)

@@ -29,6 +29,8 @@ DATA = next(d for d in (os.path.join(ROOT, "..", "shared", "data"),
 CASES = ("dam_break", "drop_circle", "drop_octagon", "drop_square", "collision_head_on",
          "collision_off_centre")
 G, A = 9.81, 0.1  # dam break: gravity, column width
+STAGES = ("move", "distribute", "neighbours", "free_surface", "surface_tension", "stencils",
+          "viscosity", "gravity", "pressure", "correction", "diagnostics", "output")
 
 
 def run_case(name, solver, output, ranks):
@@ -221,16 +223,12 @@ def main():
             lines.append(f"| {name} | {what} | {value} | {target} | {'yes' if ok else 'NO'} |")
     lines += ["", "Wall seconds per stage (slowest rank):", "",
               "| case | steps | wall s | " + " | ".join(
-                  ["move", "distribute", "neighbours", "free_surface", "surface_tension",
-                   "stencils", "viscosity", "gravity", "pressure", "correction"]) + " |",
-              "| --- " * 13 + "|"]
+                  STAGES) + " |", "| --- " * (3 + len(STAGES)) + "|"]
     for name, r in results.items():
         s = r["summary"]
         stages = s["stages"]
         lines.append(f"| {name} | {s['steps']} | {s['wall_seconds']:.1f} | " + " | ".join(
-            f"{stages[k]:.2f}" if k in stages else "-" for k in
-            ["move", "distribute", "neighbours", "free_surface", "surface_tension", "stencils",
-             "viscosity", "gravity", "pressure", "correction"]) + " |")
+            f"{stages[k]:.2f}" if k in stages else "-" for k in STAGES) + " |")
     lines += [""] + [f"![{k}]({v})" for k, v in paths.items()]
     with open(os.path.join(args.output, "validation.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
