@@ -12,6 +12,8 @@ from fpm_petsc.parallel import global_max
 from fpm_petsc.scene import load
 from fpm_petsc.simulation import Simulation
 
+from scenes import DISK, SURFACE_TENSION, drop_text
+
 CASES = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "cases", "*.toml")))
 STEPS = 3
 
@@ -49,41 +51,20 @@ def _stages(comm, text, tmp_path):
     return sim.run()
 
 
-DROP = """
-[scene]
-name = "drop"
-dimension = 2
-end_time = 0.02
-[fluid]
-FLUID
-[particles]
-spacing = 0.1
-smoothing_length = 0.3
-layout = "lattice"
-[[body]]
-shape = "disk"
-center = [0.0, 0.0]
-radius = 0.6
-[time]
-max_dt = 0.01
-"""
-
-
 def test_absent_effects_cost_no_stage(comm, tmp_path):
     out = comm.bcast(str(tmp_path), root=0)
-    plain = _stages(comm, DROP.replace("FLUID", ""), out)
+    small = dict(end_time=0.02, h=0.3, body=DISK.replace("radius = 1.0", "radius = 0.6"))
+    plain = _stages(comm, drop_text(fluid="", **small), out)
     assert plain["effects"] == ["free_surface"]
     assert not {"surface_tension", "viscosity", "gravity"} & set(plain["stages"])
-    full = _stages(comm, DROP.replace("FLUID", "viscosity = 0.1\nsurface_tension = 1.0\n"
-                                               "gravity = [0.0, -1.0]"), out)
+    full = _stages(comm, drop_text(fluid=SURFACE_TENSION + "\ngravity = [0.0, -1.0]", **small),
+                   out)
     assert {"surface_tension", "viscosity", "gravity"} <= set(full["stages"])
     assert full["effects"] == ["gravity", "viscosity", "surface_tension", "free_surface"]
     assert plain["end"] == full["end"] == "completed"
 
 
-ROTATING = DROP.replace("FLUID", "viscosity = 0.1\nsurface_tension = 1.0").replace(
-    "radius = 0.6", "radius = 1.0\nangular_velocity = 1.0").replace(
-    "smoothing_length = 0.3", "smoothing_length = 0.31").replace("end_time = 0.02", "end_time = 1.0")
+ROTATING = drop_text(end_time=1.0, body=DISK + "\nangular_velocity = 1.0")
 
 
 def test_rigid_rotation_feels_no_viscous_force(comm, tmp_path):

@@ -8,6 +8,8 @@ from fpm_petsc.scene import parse
 from fpm_petsc.simulation import Simulation
 from fpm_petsc.stepper import STATE_FIELDS
 
+from scenes import drop_scene
+
 UNSTABLE = """
 [scene]
 name = "unstable"
@@ -30,27 +32,7 @@ capillary_factor = 20.0   # 100 times the stable capillary step
 """
 
 
-RESTING = """
-[scene]
-name = "resting"
-dimension = 2
-end_time = 1000.0
-[fluid]
-viscosity = 0.1
-surface_tension = 1.0
-[particles]
-spacing = 0.1
-smoothing_length = 0.31
-layout = "lattice"
-[[body]]
-shape = "disk"
-center = [0.0, 0.0]
-radius = 1.0
-[time]
-max_dt = 0.01
-[output]
-every = 1000.0
-"""
+RESTING = dict(name="resting", end_time=1000.0, extra="[output]\nevery = 1000.0")
 
 
 def test_a_diverging_run_stops_with_its_reason_and_a_checkpoint(comm, tmp_path):
@@ -74,7 +56,7 @@ def test_sigterm_finishes_the_step_and_writes_a_checkpoint(comm, tmp_path):
     import threading
 
     out = comm.bcast(str(tmp_path), root=0)
-    scene = parse(RESTING, "long.toml")
+    scene = drop_scene(**RESTING)
     sim = Simulation(comm, scene, output=out, quiet=True)
     if comm.rank == 0:  # as a batch system would, a while into the run
         threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM)).start()

@@ -10,30 +10,11 @@ import meshio
 import numpy as np
 
 from fpm_petsc.diagnostics import COLUMNS
-from fpm_petsc.scene import parse
 from fpm_petsc.simulation import Simulation
 
-DROP = """
-[scene]
-name = "drop"
-dimension = 2
-end_time = 0.05
-[fluid]
-viscosity = 0.1
-surface_tension = 1.0
-[particles]
-spacing = 0.1
-smoothing_length = 0.31
-layout = "lattice"
-[[body]]
-shape = "disk"
-center = [0.0, 0.0]
-radius = 1.0
-[time]
-max_dt = 0.01
-[output]
-every = 0.02
-"""
+from scenes import drop_scene
+
+SCENE = dict(end_time=0.05, extra="[output]\nevery = 0.02")
 CONTRACT = ("step, time, dt, n_fluid, n_free_surface, kinetic_energy, max_speed, mean_pressure, "
             "momentum_x, momentum_y, angular_momentum, x_min, x_max, y_min, y_max, front_x, "
             "volume, pressure_iterations, pressure_residual, wall_seconds").split(", ")
@@ -41,7 +22,7 @@ CONTRACT = ("step, time, dt, n_fluid, n_free_surface, kinetic_energy, max_speed,
 
 def test_a_run_writes_the_contracted_outputs(comm, tmp_path):
     out = comm.bcast(str(tmp_path), root=0)
-    summary = Simulation(comm, parse(DROP, "drop.toml"), output=out, quiet=True).run()
+    summary = Simulation(comm, drop_scene(**SCENE), output=out, quiet=True).run()
     assert summary["end"] == "completed" and summary["ranks"] == comm.size
     if comm.rank:
         return
@@ -84,7 +65,7 @@ def test_plot_and_export_read_what_the_ranks_wrote(comm, tmp_path):
     from fpm_petsc.plotting import plot_run
 
     out = comm.bcast(str(tmp_path), root=0)
-    summary = Simulation(comm, parse(DROP, "drop.toml"), output=out, quiet=True).run()
+    summary = Simulation(comm, drop_scene(**SCENE), output=out, quiet=True).run()
     ok = True
     if comm.rank == 0:
         pictures = plot_run(out, "speed")

@@ -6,34 +6,12 @@ import numpy as np
 from mpi4py import MPI
 
 from fpm_petsc.diagnostics import COLUMNS
-from fpm_petsc.scene import parse
 from fpm_petsc.simulation import Simulation
 
-HEXAGON = """
-[scene]
-name = "hexagon"
-dimension = 2
-end_time = 0.1
-[fluid]
-viscosity = 0.1
-surface_tension = 1.0
-[particles]
-spacing = 0.1
-smoothing_length = 0.31
-layout = "jittered"
-[[body]]
-shape = "regular_polygon"
-center = [0.0, 0.0]
-circumradius = 0.8
-sides = 6
-[pressure]
-rtol = 1e-12
-[time]
-max_dt = 0.01
-[checkpoint]
-every_steps = 5
-keep = 2
-"""
+from scenes import HEXAGON, drop_scene
+
+SETTINGS = dict(name="hexagon", end_time=0.1, layout="jittered", body=HEXAGON,
+                extra="[pressure]\nrtol = 1e-12\n[checkpoint]\nevery_steps = 5\nkeep = 2")
 COMPARED = [c for c in COLUMNS if c not in ("wall_seconds",)]
 SOLVER = ("pressure_iterations", "pressure_residual")  # differ with the rank count
 
@@ -54,7 +32,7 @@ def _same(a, b, rtol, skip=()):
 
 def test_restart_on_the_same_ranks_continues_exactly(comm, tmp_path):
     base = comm.bcast(str(tmp_path), root=0)
-    scene = parse(HEXAGON, "hexagon.toml")
+    scene = drop_scene(**SETTINGS)
     Simulation(comm, scene, output=os.path.join(base, "full"), quiet=True).run()
     full = _rows(comm, os.path.join(base, "full"))
     checkpoint = os.path.join(base, "full", "checkpoints", "step_0000005.h5")
@@ -78,7 +56,7 @@ def test_restart_on_the_same_ranks_continues_exactly(comm, tmp_path):
 
 def test_an_interrupted_checkpoint_leaves_the_previous_one_loadable(comm, tmp_path):
     base = comm.bcast(str(tmp_path), root=0)
-    scene = parse(HEXAGON.replace("end_time = 0.1", "end_time = 0.05"), "hexagon.toml")
+    scene = drop_scene(**dict(SETTINGS, end_time=0.05))
     sim = Simulation(comm, scene, output=base, quiet=True)
     sim.run()
     good = os.path.join(base, "checkpoints", "step_0000005.h5")
