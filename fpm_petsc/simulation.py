@@ -265,10 +265,32 @@ class Simulation:
             bad = [c for c in COLUMNS if c != "front_x" and not math.isfinite(float(row[c]))]
             raise RunStopped(f"non-finite {', '.join(bad)} at step {row['step']}, "
                              f"t = {row['time']:.6g}; {self._culprit()}")
+        escaped = self._escaped()
+        if escaped:
+            raise RunStopped(f"{escaped} escaped every wall at step {row['step']}, "
+                             f"t = {row['time']:.6g}")
         if not info.pressure_converged:
             raise RunStopped(f"the pressure solver did not converge at step {row['step']}, "
                              f"t = {row['time']:.6g} (residual {info.pressure_residual:.2e}); "
                              f"{self._culprit()}")
+
+    def _escaped(self):
+        """'particle ID at (x, y)' for a fluid particle farther from the walls' bounding box than
+        its size, or None (collective; None without walls)."""
+        if not self.scene.walls:
+            return None
+        points = np.concatenate([np.array(w.polyline) for w in self.scene.walls])
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        margin = (hi - lo).max()
+        s = self.state
+        x = s["x"]
+        out = (s["kind"] == FLUID) & ((x < lo - margin) | (x > hi + margin)).any(axis=1)
+        text = None
+        if out.any():
+            k = int(np.flatnonzero(out)[0])
+            text = f"particle {int(s['ids'][k])} at ({x[k, 0]:.6g}, {x[k, 1]:.6g})"
+        found = [t for t in self.comm.allgather(text) if t]
+        return found[0] if found else None
 
     def _culprit(self):
         """'particle ID at (x, y), speed S': the fastest fluid particle, a non-finite one first

@@ -8,7 +8,7 @@ from fpm_petsc.scene import parse
 from fpm_petsc.simulation import Simulation
 from fpm_petsc.stepper import STATE_FIELDS
 
-from scenes import drop_scene
+from scenes import DISK, drop_scene, drop_text
 
 UNSTABLE = """
 [scene]
@@ -67,3 +67,13 @@ def test_sigterm_finishes_the_step_and_writes_a_checkpoint(comm, tmp_path):
     path = os.path.join(out, "checkpoints", f"step_{step:07d}.h5")
     assert comm.bcast(os.path.exists(path), root=0)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers put back
+
+
+def test_a_particle_escaping_every_wall_stops_the_run(comm, tmp_path):
+    out = comm.bcast(str(tmp_path), root=0)
+    text = drop_text(name="fountain", end_time=10.0, fluid="", body=DISK.replace(
+        "radius = 1.0", "radius = 0.5") + "\nvelocity = [0.0, 50.0]",
+        extra='[[wall]]\npolyline = [[-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [1.0, 1.0]]')
+    summary = Simulation(comm, parse(text, "fountain.toml"), output=out, quiet=True).run()
+    assert "escaped every wall" in summary["end"] and "particle" in summary["end"]
+    assert comm.bcast(len(os.listdir(os.path.join(out, "checkpoints"))), root=0) == 1
