@@ -8,6 +8,7 @@ import math
 import os
 import tomllib
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
@@ -146,7 +147,7 @@ class Boundary:
 
 @dataclass(frozen=True)
 class Scene:
-    """A validated scene. Sections are read-only dicts of their settings (section.name -> value)."""
+    """A validated scene. Sections are read-only mappings of their settings (name -> value)."""
 
     path: str
     scene: dict
@@ -333,8 +334,9 @@ def parse(text, path="<scene>"):
         sections["output"]["directory"] = os.path.join("out", sections["scene"]["name"])
     if sections["output"]["every"] is None:
         sections["output"]["every"] = sections["scene"]["end_time"] / 50
+    frozen = {name: MappingProxyType(values) for name, values in sections.items()}
     return Scene(path=path, bodies=tuple(bodies), walls=tuple(walls), boundaries=tuple(boundaries),
-                 **sections)
+                 **frozen)
 
 
 def load(path):

@@ -15,7 +15,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from .geometry import FLUID, WALL, distance_behind_walls
-from .kernels.reference import weight
+from .kernels.taylor import weight
 from .neighbours import Neighbours, find_neighbours
 from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
 from .pressure import PoissonSystem

@@ -6,7 +6,7 @@ rest p_inside - p0 = sigma kappa.
 import numpy as np
 
 from .kernels import get as kernels
-from .kernels.reference import weight
+from .kernels.taylor import weight
 
 
 def detect(x_local, rows, blocks, walls, wall_normal, radius, backend="compiled"):

@@ -11,7 +11,7 @@ row), so A^{-1} follows from M^{-1} by Sherman-Morrison, for all surface rows at
 import numpy as np
 import scipy.sparse as sp
 
-from .kernels.reference import monomials, weight
+from .kernels.taylor import monomials, weight
 
 _LAP = np.array([0.0, 0.0, 1.0, 0.0, 1.0])  # xx + yy among the 5 scaled unknowns (2D)
 

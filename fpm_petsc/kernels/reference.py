@@ -6,6 +6,8 @@ stencil benchmark measures how much faster the compiled ones are.
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .taylor import monomials, weight
+
 
 def _csr_from_lists(rows):
     ptr = np.zeros(len(rows) + 1, dtype=np.int64)
@@ -32,27 +34,11 @@ def neighbours_of(points, query, radius):
     return _csr_from_lists(list(cKDTree(points).query_ball_point(query, radius)))
 
 
-def monomials(d):
-    """Taylor monomials of the scaled offsets d (k, dim): 2D dx, dy, dx^2/2, dx dy, dy^2/2."""
-    if d.shape[1] == 2:
-        dx, dy = d[:, 0], d[:, 1]
-        return np.stack([dx, dy, dx * dx / 2, dx * dy, dy * dy / 2], axis=1)
-    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-    return np.stack([dx, dy, dz, dx * dx / 2, dx * dy, dx * dz, dy * dy / 2, dy * dz,
-                     dz * dz / 2], axis=1)
-
-
 def _pinv_sym(a, rel):
     ev, v = np.linalg.eigh(a)
     keep = ev > rel * ev.max() if ev.size else ev
     inv = (v[:, keep] / ev[keep]) @ v[:, keep].T
     return inv, ev.min()
-
-
-def weight(r2, alpha):
-    """The WLS weight of scaled squared distances r2 = |x_j - x_i|^2 / h^2: the Gaussian
-    exp(-alpha r2), 0 beyond h."""
-    return np.where(r2 <= 1.0, np.exp(-alpha * r2), 0.0)
 
 
 def _offsets(points, i, nbrs, h, alpha):
