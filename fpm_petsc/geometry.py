@@ -174,11 +174,13 @@ def wall_points(wall, dx):
     return points, normals
 
 
-def distance_behind_walls(walls, x):
-    """For each point, the largest signed distance behind (outside) any wall segment it faces
-    within one segment's reach: > 0 means behind a wall. -inf where no wall is near."""
-    worst = np.full(len(x), -np.inf)
+def nearest_wall(walls, x):
+    """(side, distance, normal) of each point's nearest wall segment: the signed distance
+    behind it (> 0 means behind the wall, outside the fluid), the distance to it and its outward
+    unit normal; -inf, inf and 0 where there are no walls."""
+    side = np.full(len(x), -np.inf)
     nearest = np.full(len(x), np.inf)
+    normal = np.zeros_like(x)
     for wall in walls:
         line = np.array(wall.polyline, dtype=np.float64)
         for a, b in zip(line[:-1], line[1:]):
@@ -186,12 +188,12 @@ def distance_behind_walls(walls, x):
             t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
             foot = a + t[:, None] * edge
             distance = np.linalg.norm(x - foot, axis=1)
-            normal = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
-            side = (x - foot) @ normal
+            outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
             closer = distance < nearest - 1e-12
-            worst = np.where(closer, side, worst)
+            side = np.where(closer, (x - foot) @ outward, side)
+            normal[closer] = outward
             nearest = np.minimum(nearest, distance)
-    return worst, nearest
+    return side, nearest, normal
 
 
 def initial_particles(scene, rank=0, size=1):
@@ -205,7 +207,7 @@ def initial_particles(scene, rank=0, size=1):
         k = index_share(count, rank, size)
         x, keep = place(k, p["layout"], p["jitter"], p["seed"] + offset)
         if scene.walls:
-            _, near = distance_behind_walls(scene.walls, x)
+            _, near, _ = nearest_wall(scene.walls, x)
             keep &= near >= 0.9 * dx
         x, k = x[keep], k[keep]
         v = np.tile(np.array(body.velocity), (len(x), 1))

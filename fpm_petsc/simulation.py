@@ -13,7 +13,7 @@ from mpi4py import MPI
 
 from . import __version__
 from .diagnostics import COLUMNS, measure
-from .geometry import FLUID, WALL, _winding_inside, distance_behind_walls, initial_particles
+from .geometry import FLUID, WALL, _winding_inside, initial_particles, nearest_wall
 from .io import write_particles
 from .io.checkpoint import read_checkpoint, write_checkpoint
 from .io.xdmf import entries_from_files, write_index, write_single
@@ -73,7 +73,7 @@ def _check_bodies(comm, scene, arrays):
         raise SceneError(scene.path, "body", "the bodies hold no fluid particle (all lie within "
                                              "0.9 spacings of a wall, or are too small)")
     if scene.walls:
-        behind, _ = distance_behind_walls(scene.walls, arrays["x"][fluid])
+        behind, _, _ = nearest_wall(scene.walls, arrays["x"][fluid])
         worst = global_max(comm, behind, empty=-np.inf)
         if worst > 0:
             raise SceneError(scene.path, "body", f"fluid lies behind a wall (up to {worst:.3g} "

@@ -14,7 +14,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from .geometry import FLUID, WALL, distance_behind_walls
+from .geometry import FLUID, WALL, nearest_wall
 from .kernels.taylor import weight
 from .neighbours import Neighbours, find_neighbours
 from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
@@ -197,7 +197,7 @@ class Stepper:
         if not self.walls or not fluid.any():
             return
         idx = np.flatnonzero(fluid)
-        behind, normal = _wall_side(self.walls, x[idx])
+        behind, _, normal = nearest_wall(self.walls, x[idx])
         limit = -0.25 * self.physics.spacing
         push = behind > limit
         if push.any():
@@ -378,23 +378,6 @@ def _normal_strain(grad, n):
     """n . (grad v) . n for grad[a][i] = d v / d x_a at particle i."""
     # (grad v)_{ba} = d v_b / d x_a; n_b (d v_b / d x_a) n_a
     return sum(n[:, a] * (grad[a] * n).sum(axis=1) for a in range(len(grad)))
-
-
-def _wall_side(walls, x):
-    """(signed distance behind the nearest wall segment, that segment's outward normal)."""
-    behind, _ = distance_behind_walls(walls, x)
-    best = np.full(len(x), np.inf)
-    normal = np.zeros_like(x)
-    for wall in walls:
-        line = np.array(wall.polyline, dtype=np.float64)
-        for a, b in zip(line[:-1], line[1:]):
-            edge = b - a
-            t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
-            dist = np.linalg.norm(x - (a + t[:, None] * edge), axis=1)
-            closer = dist < best - 1e-12
-            normal[closer] = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
-            best = np.minimum(best, dist)
-    return behind, normal
 
 
 def _row_slices(neighbours, rows):
