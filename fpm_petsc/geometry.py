@@ -74,15 +74,18 @@ def _distance_inside(body, x):
     if body.shape == "disk":
         return body.params["radius"] - np.linalg.norm(x - np.array(body.params["center"]), axis=1)
     vertices = _polygon(body)
-    inside = np.ones(len(x), dtype=bool)
+    edges = list(zip(vertices, np.roll(vertices, -1, axis=0)))
     distance = np.full(len(x), np.inf)
-    for a, b in zip(vertices, np.roll(vertices, -1, axis=0)):
+    for a, b in edges:
         edge = b - a
         t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
         distance = np.minimum(distance, np.linalg.norm(x - (a + t[:, None] * edge), axis=1))
-        inside &= (edge[0] * (x[:, 1] - a[1]) - edge[1] * (x[:, 0] - a[0])) >= 0  # convex test
     if body.shape == "polygon":
         inside = _winding_inside(vertices, x)
+    else:  # boxes and regular polygons are convex: left of every edge
+        inside = np.ones(len(x), dtype=bool)
+        for a, b in edges:
+            inside &= (b[0] - a[0]) * (x[:, 1] - a[1]) - (b[1] - a[1]) * (x[:, 0] - a[0]) >= 0
     return np.where(inside, distance, -distance)
 
 

@@ -33,7 +33,6 @@ class Halo:
         self.ghost_ids = ghost_ids
         self.ghost_rank = ghost_rank
         self.ghost_index = ghost_index
-        self.ghost_global = np.zeros(0, dtype=np.int64)
         self._sf = PETSc.SF().create(comm=comm)
         remote = np.stack([ghost_rank, ghost_index], axis=1).astype(PETSc.IntType).reshape(-1)
         self._sf.setGraph(self.n_owned, None, remote)
