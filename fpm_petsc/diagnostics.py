@@ -4,8 +4,7 @@ from mpi4py import MPI
 from scipy.spatial import Delaunay
 
 from .geometry import FLUID
-from .neighbours import find_neighbours
-from .parallel import Halo, global_max, global_min, global_sum
+from .parallel import global_max, global_min, global_sum
 
 COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
            "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
@@ -15,9 +14,10 @@ FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many f
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
 
 
-def measure(comm, state, decomposition, physics):
-    """The physical columns for the owned particles of all ranks (collective). Each fluid
-    particle carries the mass rho * spacing^2."""
+def measure(comm, state, local, physics):
+    """The physical columns for the owned particles of all ranks (collective), with `local` the
+    step's view (ghosts, neighbours) of the positions the state now has. Each fluid particle
+    carries the mass rho * spacing^2."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
     mass = physics.rho * physics.spacing ** 2
@@ -35,21 +35,23 @@ def measure(comm, state, decomposition, physics):
         "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
         "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
     }
-    front, volume = _front_and_volume(comm, state, decomposition, physics, fluid)
+    front, volume = _front_and_volume(comm, state, local, physics, fluid)
     row.update(front_x=front, volume=volume)
     return row
 
 
-def _front_and_volume(comm, state, decomposition, physics, fluid):
+def _front_and_volume(comm, state, local, physics, fluid):
     """front_x: the largest x of fluid particles with >= 5 fluid neighbours within h; volume:
     the area of the Delaunay triangles of the fluid particles with all edges below 3
     spacings, each triangle counted by the rank that owns its lowest-id corner."""
-    x, ids = state["x"][fluid], state["ids"][fluid]
-    halo = Halo.build(comm, decomposition, x, ids, physics.h)
-    x_l = np.concatenate([x, halo.ghost_x])
-    ids_l = np.concatenate([ids, halo.ghost_ids])
-    nbrs = find_neighbours(x_l, len(x), physics.h)
-    bulk = nbrs.counts() >= FRONT_NEIGHBOURS
+    nbrs = local.neighbours
+    fluid_neighbours = np.bincount(nbrs.rows(), weights=local.fluid_l[nbrs.idx],
+                                   minlength=state.n)
+    x = state["x"][fluid]
+    bulk = fluid_neighbours[fluid] >= FRONT_NEIGHBOURS
+    ghosts = local.fluid_l[state.n:]
+    x_l = np.concatenate([x, local.x[state.n:][ghosts]])
+    ids_l = np.concatenate([state["ids"][fluid], local.halo.ghost_ids[ghosts]])
     front = global_max(comm, x[bulk, 0], empty=np.nan)
     area = 0.0
     if len(x_l) >= 3 and len(x):
@@ -67,5 +69,4 @@ def _front_and_volume(comm, state, decomposition, physics, fluid):
         a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]
         area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
                             - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])).sum()
-    halo.destroy()
     return front, global_sum(comm, area)

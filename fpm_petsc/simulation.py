@@ -251,7 +251,7 @@ class Simulation:
         return bool(self.comm.allreduce(bool(by_steps or by_clock), op=MPI.LOR))
 
     def _row(self, dt, info, wall):
-        row = measure(self.comm, self.state, self.stepper.decomposition, self.physics)
+        row = measure(self.comm, self.state, self.stepper.last_local, self.physics)
         row.update(step=self.state.step, time=self.state.time, dt=dt,
                    n_free_surface=info.n_free_surface,
                    pressure_iterations=info.pressure_iterations,

@@ -119,6 +119,7 @@ class Stepper:
         self.timers = StageTimers()
         self.decomposition = None
         self.laplacian_diagonal = None  # largest |L_ii| of the last step (viscous dt limit)
+        self.last_local = None  # the last step's LocalView (halo kept until the next step)
 
     def has(self, effect):
         return effect in self.effects
@@ -136,9 +137,11 @@ class Stepper:
         """Advance `state` by dt in place; returns the StepInfo (collective)."""
         with self.timers("move"):
             self._move(state, dt)
+        if self.last_local is not None:
+            self.last_local.halo.destroy()
         local, ops, info = self.geometry(state)
         info = self.advance_velocity(state, local, ops, dt, info)
-        local.halo.destroy()
+        self.last_local = local  # the positions have not moved since: the diagnostics reuse it
         state.time += dt
         state.step += 1
         return info
