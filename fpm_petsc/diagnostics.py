@@ -4,12 +4,14 @@ from mpi4py import MPI
 from scipy.spatial import Delaunay
 
 from .geometry import FLUID
+from .management import SURFACE_TOLERANCE
+from .surface import beyond_surface
 from .parallel import global_max, global_min, global_sum
 
 COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
            "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
            "y_min", "y_max", "front_x", "volume", "pressure_iterations", "pressure_residual",
-           "fallback_rows", "wall_seconds")
+           "fallback_rows", "particles_added", "particles_removed", "wall_seconds")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
 
@@ -17,11 +19,12 @@ VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings
 def measure(comm, state, local, physics):
     """The physical columns for the owned particles of all ranks (collective), with `local` the
     step's view (ghosts, neighbours) of the positions the state now has. Each fluid particle
-    carries the mass rho * spacing^2."""
+    carries the mass rho * volume / n_fluid (particles added and removed keep the total)."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
-    mass = physics.rho * physics.spacing ** 2
     n = global_sum(comm, len(x))
+    front, volume = _front_and_volume(comm, state, local, physics, fluid)
+    mass = physics.rho * volume / max(n, 1)
     momentum = global_sum(comm, mass * v.sum(axis=0) if len(v) else np.zeros(2))
     centre = global_sum(comm, x.sum(axis=0) if len(x) else np.zeros(2)) / max(n, 1)
     r = x - centre
@@ -34,27 +37,28 @@ def measure(comm, state, local, physics):
         "angular_momentum": global_sum(comm, mass * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]).sum()),
         "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
         "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
+        "front_x": front, "volume": volume,
     }
-    front, volume = _front_and_volume(comm, state, local, physics, fluid)
-    row.update(front_x=front, volume=volume)
     return row
 
 
 def _front_and_volume(comm, state, local, physics, fluid):
     """front_x: the largest x of fluid particles with >= 5 fluid neighbours within h; volume:
-    the area of the Delaunay triangles of the fluid particles with all edges below 3
-    spacings, each triangle counted by the rank that owns its lowest-id corner."""
+    the area of the Delaunay triangles of the fluid and boundary particles that have a fluid
+    corner and all edges below 3 spacings, each counted by the rank that owns its lowest-id
+    corner, unless the triangle's centre lies beyond the tangent of a free-surface corner (the
+    gas in the cusp where two drops meet). The boundary particles close the strip between a wall and the first fluid layer
+    (without them a box of 0.1 x 0.2 at spacing 0.0042 measured 0.01844, with them 0.02006)."""
     nbrs = local.neighbours
     fluid_neighbours = np.bincount(nbrs.rows(), weights=local.fluid_l[nbrs.idx],
                                    minlength=state.n)
     x = state["x"][fluid]
     bulk = fluid_neighbours[fluid] >= FRONT_NEIGHBOURS
-    ghosts = local.fluid_l[state.n:]
-    x_l = np.concatenate([x, local.x[state.n:][ghosts]])
-    ids_l = np.concatenate([state["ids"][fluid], local.halo.ghost_ids[ghosts]])
+    x_l = local.x
+    ids_l = np.concatenate([state["ids"], local.halo.ghost_ids])
     front = global_max(comm, x[bulk, 0], empty=np.nan)
     area = 0.0
-    if len(x_l) >= 3 and len(x):
+    if len(x_l) >= 3 and local.fluid_l.any():
         try:
             tri = Delaunay(x_l).simplices
         except Exception:  # all points on a line: no area
@@ -64,8 +68,11 @@ def _front_and_volume(comm, state, local, physics, fluid):
                           for a, b in ((0, 1), (1, 2), (2, 0))], axis=1)
         short = (edges < VOLUME_EDGE * physics.spacing).all(axis=1)
         first = np.argmin(ids_l[tri], axis=1)
-        mine = tri[np.arange(len(tri)), first] < len(x)
-        keep = short & mine
+        mine = tri[np.arange(len(tri)), first] < state.n
+        surface_l = local.halo.extend(state["free_surface"])[tri] & local.fluid_l[tri]
+        gas = beyond_surface(corners.mean(axis=1), corners, surface_l,
+                             local.halo.extend(state["normal"])[tri], SURFACE_TOLERANCE * physics.spacing)
+        keep = short & mine & local.fluid_l[tri].any(axis=1) & ~gas
         a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]
         area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
                             - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])).sum()

@@ -94,6 +94,17 @@ SECTIONS = {
         _f("fields", "str_list", ("velocity", "pressure", "free_surface", "normal", "curvature"),
            help="fields in the snapshots, besides position, kind, id and rank"),
     ],
+    "management": [
+        _f("enabled", "bool", True, help="fill holes and merge crowded pairs"),
+        _f("every", "int", 5, low=1, help="steps between management passes"),
+        _f("fill_gap", "float", 1.0, low=0.5, high=2.0,
+           help="a point of a Delaunay triangle farther than this many spacings from every "
+                "particle gets a new one"),
+        _f("fill_edge", "float", 2.5, low=1.5, high=3.0,
+           help="only triangles with every edge below this many spacings are holes"),
+        _f("merge_distance", "float", 0.3, low=0.0, high=0.5,
+           help="fluid pairs closer than this many spacings merge (0: never)"),
+    ],
     "checkpoint": [
         _f("every_steps", "int", None, low=1),
         _f("every_minutes", "float", None, low=0.0, low_open=True),
@@ -157,6 +168,7 @@ class Scene:
     time: dict
     output: dict
     checkpoint: dict
+    management: dict
     bodies: tuple = field(default_factory=tuple)
     walls: tuple = field(default_factory=tuple)
     boundaries: tuple = field(default_factory=tuple)

@@ -18,6 +18,7 @@ from .io import write_particles
 from .io.checkpoint import read_checkpoint, write_checkpoint
 from .io.xdmf import entries_from_files, write_index, write_single
 from .parallel import RCB, global_max, migrate, owned_offset
+from .management import Management
 from .pressure import make_solver
 from .scene import SceneError
 from .stepper import STATE_FIELDS, Physics, State, Stepper
@@ -37,6 +38,15 @@ def physics_of(scene):
                    beta=p["surface_circle"], detect_every=p["detect_every"],
                    fallback_eigenvalue=p["fallback_eigenvalue"],
                    no_slip=no_slip)
+
+
+def management_of(scene):
+    """The scene's particle management settings, or None where it is switched off."""
+    m = scene.management
+    if not m["enabled"]:
+        return None
+    return Management(every=m["every"], fill_gap=m["fill_gap"], fill_edge=m["fill_edge"],
+                      merge_distance=m["merge_distance"])
 
 
 def effects_of(comm, scene, state):
@@ -63,7 +73,8 @@ def initial_state(comm, scene):
                   free_surface=np.zeros(n, dtype=bool), curvature=np.zeros(n))
     _check_bodies(comm, scene, arrays)
     rcb = RCB.build(comm, arrays["x"])
-    return State(migrate(comm, rcb.owner(arrays["x"]), arrays)), rcb
+    next_id = comm.allreduce(int(arrays["ids"].max()) + 1 if n else 0, op=MPI.MAX)
+    return State(migrate(comm, rcb.owner(arrays["x"]), arrays), next_id=next_id), rcb
 
 
 def _check_bodies(comm, scene, arrays):
@@ -94,6 +105,7 @@ class Simulation:
         self.quiet = quiet
         self.physics = physics_of(scene)
         self.next_output, self.snapshot_index, self.restarted = 0.0, 0, restart is not None
+        self.added = self.removed = 0  # particles made and removed by management in this run
         if restart is None:
             self.state, rcb = initial_state(comm, scene)
         else:
@@ -105,7 +117,8 @@ class Simulation:
                                   petsc_options=pressure["petsc_options"],
                                   stopping=pressure["stopping"],
                                   relaxation=pressure["relaxation"])
-        self.stepper = Stepper(comm, self.physics, self.effects, scene.walls, self.solver)
+        self.stepper = Stepper(comm, self.physics, self.effects, scene.walls, self.solver,
+                               management_of(scene))
         self.stepper.decomposition = rcb
         self._check_stencils()
         self._snapshots = []  # (time, file, datasets) of the snapshots written, for the index
@@ -121,13 +134,15 @@ class Simulation:
             arrays, meta, rcb = read_checkpoint(self.comm, path, STATE_FIELDS)
         except (OSError, KeyError) as error:
             raise SceneError(path, "", f"cannot be read as a checkpoint ({error})") from None
-        state = State(arrays, time=float(meta["time"]), step=int(meta["step"]))
+        state = State(arrays, time=float(meta["time"]), step=int(meta["step"]),
+                      next_id=int(meta["next_id"]))
         return state, rcb, meta
 
     def checkpoint(self, state=None):
         """Write a checkpoint of `state` (the current one by default) (collective)."""
         state = state or self.state
-        meta = {"time": state.time, "step": state.step, "next_output": self.next_output,
+        meta = {"time": state.time, "step": state.step, "next_id": state.next_id,
+                "next_output": self.next_output,
                 "snapshot": self.snapshot_index,
                 "laplacian_diagonal": self.stepper.laplacian_diagonal or 0.0}
         return write_checkpoint(self.comm, self.output, state.arrays, meta,
@@ -242,7 +257,7 @@ class Simulation:
 
     def _copy_state(self):
         return State({k: v.copy() for k, v in self.state.arrays.items()}, time=self.state.time,
-                     step=self.state.step)
+                     step=self.state.step, next_id=self.state.next_id)
 
     def _checkpoint_due(self, cadence, last):
         by_steps = cadence["every_steps"] and self.state.step % cadence["every_steps"] == 0
@@ -256,7 +271,10 @@ class Simulation:
                    n_free_surface=info.n_free_surface,
                    pressure_iterations=info.pressure_iterations,
                    pressure_residual=info.pressure_residual,
-                   fallback_rows=info.fallback_rows, wall_seconds=wall)
+                   fallback_rows=info.fallback_rows, particles_added=info.particles_added,
+                   particles_removed=info.particles_removed, wall_seconds=wall)
+        self.added += info.particles_added
+        self.removed += info.particles_removed
         return row
 
     def _check_health(self, row, info):
@@ -342,7 +360,8 @@ class Simulation:
         summary = {
             "scene": self.scene.name, "ranks": comm.size,
             "particles": {"fluid": comm.allreduce(int((kinds == FLUID).sum())),
-                          "wall": comm.allreduce(int((kinds == WALL).sum()))},
+                          "wall": comm.allreduce(int((kinds == WALL).sum())),
+                          "added": self.added, "removed": self.removed},
             "steps": steps, "time": self.state.time,
             "solver": {"name": self.solver_name, "rtol": self.scene.pressure["rtol"],
                        "max_iterations": self.scene.pressure["max_iterations"],

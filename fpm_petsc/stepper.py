@@ -16,6 +16,7 @@ from petsc4py import PETSc
 
 from .geometry import FLUID, WALL, nearest_wall
 from .kernels.taylor import weight
+from .management import manage
 from .neighbours import Neighbours, find_neighbours
 from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
 from .pressure import PoissonSystem
@@ -34,6 +35,7 @@ class State:
     arrays: dict
     time: float = 0.0
     step: int = 0
+    next_id: int = 0  # the permanent id the next new particle gets (the same on every rank)
 
     def __getitem__(self, name):
         return self.arrays[name]
@@ -86,6 +88,8 @@ class StepInfo:
     pressure_converged: bool = True
     n_free_surface: int = 0
     fallback_rows: int = 0
+    particles_added: int = 0
+    particles_removed: int = 0
     extra: dict = field(default_factory=dict)
 
 
@@ -110,8 +114,9 @@ class Physics:
 class Stepper:
     """One projection step at a time over the owned particles of this rank (collective)."""
 
-    def __init__(self, comm, physics, effects, walls, solver):
+    def __init__(self, comm, physics, effects, walls, solver, management=None):
         self.comm = comm
+        self.management = management  # Management settings, or None: the cloud is left alone
         self.physics = physics
         self.effects = tuple(effects)
         self.walls = walls
@@ -127,24 +132,43 @@ class Stepper:
     def stage_names(self):
         """The stages of a step, in order: the fixed ones and those of the active effects."""
         optional = ("free_surface", "surface_tension", "viscosity", "gravity")
-        order = ["move", "distribute", "neighbours", "free_surface", "surface_tension",
+        order = ["management", "move", "distribute", "neighbours", "free_surface", "surface_tension",
                  "stencils", "viscosity", "gravity", "pressure", "correction"]
-        return [s for s in order if s not in optional or self.has(s)]
+        return [s for s in order if (s not in optional or self.has(s))
+                and (s != "management" or self.management)]
 
     # -- the step -----------------------------------------------------------------------------
 
     def step(self, state, dt):
         """Advance `state` by dt in place; returns the StepInfo (collective)."""
+        changes = None
+        if self.management and state.step % self.management.every == 0:
+            changes = self.manage(state)
         with self.timers("move"):
             self._move(state, dt)
         if self.last_local is not None:
             self.last_local.halo.destroy()
         local, ops, info = self.geometry(state)
         info = self.advance_velocity(state, local, ops, dt, info)
+        if changes:
+            info.particles_added, info.particles_removed = changes.added, changes.removed
         self.last_local = local  # the positions have not moved since: the diagnostics reuse it
         state.time += dt
         state.step += 1
         return info
+
+    def manage(self, state):
+        """Fill the holes and merge the crowded pairs (management.py) on the positions as they
+        are; on a run's first step the geometry (flags, normals) is computed for it first
+        (collective). Returns the Changes."""
+        if self.last_local is None:
+            self.last_local = self.geometry(state)[0]
+        with self.timers("management"):
+            changes = manage(self.comm, state, self.last_local, self.management, self.physics,
+                             self.walls)
+        self.last_local.halo.destroy()
+        self.last_local = None  # the particles changed: the view is stale
+        return changes
 
     def geometry(self, state):
         """Everything that depends on the positions only: distribution, ghosts, neighbours, free
@@ -219,6 +243,8 @@ class Stepper:
         ph = self.physics
         # The empty-circle test looks 2 beta h far, the stencils h.
         width = max(ph.h, 2 * ph.beta * ph.h) if self.has("free_surface") else ph.h
+        if self.management:
+            width = max(width, self.management.halo_width(ph.spacing))
         halo = Halo.build(self.comm, self.decomposition, state["x"], state["ids"], width)
         x_l = np.concatenate([state["x"], halo.ghost_x])
         kind_l = halo.extend(state["kind"])
@@ -233,7 +259,7 @@ class Stepper:
         Giving uncovered walls p0 instead contradicts hydrostatics (a tank at rest sank at its
         top corners), and letting them take part made the floor ahead of a front a pressure
         source (DESIGN.md section 7)."""
-        active = (state["kind"] == FLUID) | self._covered(state, local)
+        active = (state["kind"] == FLUID) | (self._covered(state, local) & ~self._exposed(state, local))
         keep = local.halo.extend(active)[local.neighbours.idx]
         rows = local.neighbours.rows()[keep]
         ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=state.n))])
@@ -325,6 +351,18 @@ class Stepper:
         if normal_part is not None:
             out[walls] += normal_part[walls, None] * n[walls]
         return out
+
+    def _exposed(self, state, local):
+        """Owned wall particles on which an empty test circle fits on the fluid side (the free
+        surface meets the wall there); False everywhere without a free surface."""
+        exposed = np.zeros(state.n, dtype=bool)
+        if not self.has("free_surface"):
+            return exposed
+        rows = np.flatnonzero(state["kind"] == WALL)
+        if len(rows):
+            exposed[rows] = detect(local.x, rows, local.fluid_l, local.kind == WALL, local.normal,
+                                   self.physics.beta * self.physics.h)
+        return exposed
 
     def _covered(self, state, local):
         """Owned particles with at least MIN_FLUID_NEIGHBOURS_OF_WALL fluid neighbours that are

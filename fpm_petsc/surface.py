@@ -22,6 +22,14 @@ def detect(x_local, rows, blocks, walls, wall_normal, radius, backend="compiled"
     return k.free_surface(x_local, rows, ptr, idx, role, wall_normal, radius).astype(bool)
 
 
+def beyond_surface(points, corners, surface, normals, tolerance):
+    """True for each point q_t lying beyond the tangent line of one of its triangle's
+    free-surface corners, (q_t - x_tk) . n_tk > tolerance, i.e. outside the fluid (points (t, 2),
+    corners and normals (t, 3, 2), surface (t, 3) flags)."""
+    distance = np.einsum("tkd,tkd->tk", points[:, None, :] - corners, normals)
+    return (surface & (distance > tolerance)).any(axis=1)
+
+
 def moment_normals(x_local, neighbours, fluid_local, h, alpha=6.0):
     """Unit vectors pointing away from the weighted mean of each owned particle's fluid
     neighbours, n_i = -sum_j w_ij (x_j - x_i) / |...| (zero where that sum vanishes)."""

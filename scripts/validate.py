@@ -29,7 +29,8 @@ DATA = next(d for d in (os.path.join(ROOT, "..", "shared", "data"),
 CASES = ("dam_break", "drop_circle", "drop_octagon", "drop_square", "collision_head_on",
          "collision_off_centre")
 G, A = 9.81, 0.1  # dam break: gravity, column width
-STAGES = ("move", "distribute", "neighbours", "free_surface", "surface_tension", "stencils",
+STAGES = ("management", "move", "distribute", "neighbours", "free_surface", "surface_tension",
+          "stencils",
           "viscosity", "gravity", "pressure", "correction", "diagnostics", "output")
 
 
@@ -84,8 +85,13 @@ def check(name, d, snaps, summary):
     finite = all(np.isfinite(d[k]).all() for k in d if k != "front_x")
     add("run ends", summary["end"], "completed", summary["end"] == "completed")
     add("no NaN or infinity", "yes" if finite else "no", "yes", finite)
-    volume = d["volume"][-1] / d["volume"][0] - 1
-    add("volume change", f"{100 * volume:+.2f}%", "< 2%", abs(volume) < 0.02)
+    change = d["volume"] / d["volume"][0] - 1
+    worst = int(np.argmax(np.abs(change)))
+    add("largest volume change", f"{100 * change[worst]:+.2f}% (t = {d['time'][worst]:.3g})",
+        "< 2%", abs(change[worst]) < 0.02)
+    particles = summary.get("particles", {})
+    add("particles added / removed", f"{particles.get('added', 0)} / "
+        f"{particles.get('removed', 0)}", "-", True)
     if name == "dam_break":
         ref = np.loadtxt(os.path.join(DATA, "martin_moyce_1952_front_n2.csv"), delimiter=",",
                          comments="#", skiprows=3)
@@ -126,7 +132,7 @@ def check(name, d, snaps, summary):
         p = d["mean_pressure"][-1]
         add("mean pressure at t = 5 vs sigma/R_eq", f"{p:.4f} ({expected:.4f})", "within 3%",
             abs(p / expected - 1) < 0.03)
-        drop_momentum = 4.0 * d["n_fluid"][0] / 2 * 0.1 ** 2  # rho = 1, mass rho spacing^2
+        drop_momentum = 4.0 * d["volume"][0] / 2  # rho = 1, speed 4
         drift = float(np.abs(np.hypot(d["momentum_x"], d["momentum_y"])).max()) / drop_momentum
         add("total momentum / one drop's", f"{100 * drift:.2f}%", "< 1%", drift < 0.01)
     elif name == "collision_off_centre":

@@ -1,0 +1,220 @@
+"""Particle management: holes filled, crowded pairs merged (DESIGN.md sections 1 and 7).
+
+The smoothing length stays as the scene gave it, so the cloud is kept at about its spacing dx:
+
+- *fill*: over the Delaunay triangles of the fluid and boundary particles with every edge below
+  `fill_edge` dx and at least one fluid corner that is not on the free surface, the candidate
+  point is the circumcentre (acute triangles) or the middle of the longest edge (obtuse ones,
+  whose circumcentre lies outside them). Where its nearest particle is farther than `fill_gap` dx
+  (and a wall farther than half a spacing) a fluid particle is added, the largest gaps first and
+  none within `fill_gap` dx of another new one. Its v and p are the weighted linear least-squares
+  fit of its fluid neighbours within h (the first-order WLS fit).
+- *merge*: fluid pairs closer than `merge_distance` dx become one particle at their midpoint with
+  their mean velocity and pressure, the closest pairs first, each particle in one pair at most.
+
+Each rank proposes the candidates it owns (a triangle belongs to the owner of its lowest-id
+corner, a pair to the owner of its lower id); the few candidates of all ranks are gathered and
+every rank makes the same choice, so 1 and N ranks add and remove the same particles with the same
+new permanent ids (state.next_id onwards).
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import Delaunay, QhullError, cKDTree
+
+from .geometry import FLUID, nearest_wall
+from .kernels.taylor import weight
+from .surface import beyond_surface
+
+
+SURFACE_TOLERANCE = 0.25  # spacings a new particle may lie beyond a surface corner's tangent
+
+
+@dataclass(frozen=True)
+class Management:
+    """The thresholds, in spacings, and how often (steps) the cloud is managed."""
+
+    every: int
+    fill_gap: float
+    fill_edge: float
+    merge_distance: float
+
+    def halo_width(self, spacing):
+        """How far ghosts must reach for the triangles and gaps of an owned particle."""
+        return (self.fill_edge + self.fill_gap) * spacing
+
+
+@dataclass
+class Changes:
+    added: int = 0
+    removed: int = 0
+
+
+def manage(comm, state, local, settings, physics, walls):
+    """Fill the holes and merge the crowded pairs of `state` in place (collective); `local` is
+    the view (ghosts, neighbours) of the positions the state has now. Returns the Changes."""
+    dx = physics.spacing
+    halo = local.halo
+    x_l = local.x
+    ids_l = np.concatenate([state["ids"], halo.ghost_ids])
+    fluid_l = local.fluid_l
+    surface_l = halo.extend(state["free_surface"])
+    normal_l = halo.extend(state["normal"])
+    v_l, p_l = halo.extend(state["v"]), halo.extend(state["p"])
+
+    fills = _fill_candidates(x_l, ids_l, fluid_l, surface_l, normal_l, state.n, settings, dx,
+                             walls)
+    fills = _choose_fills(comm, fills, settings.fill_gap * dx)
+    pairs = _merge_candidates(x_l, ids_l, fluid_l, state.n, settings.merge_distance * dx)
+    pairs = _choose_pairs(comm, pairs)
+
+    arrays = state.arrays
+    index_of = {int(i): k for k, i in enumerate(state["ids"])}
+    removed = 0
+    for low, high in pairs:
+        a_l, b_l = _local_index(ids_l, low), _local_index(ids_l, high)
+        if low in index_of and a_l >= 0 and b_l >= 0:
+            k = index_of[low]
+            arrays["x"][k] = 0.5 * (x_l[a_l] + x_l[b_l])
+            arrays["v"][k] = 0.5 * (v_l[a_l] + v_l[b_l])
+            arrays["p"][k] = 0.5 * (p_l[a_l] + p_l[b_l])
+            arrays["free_surface"][k] |= surface_l[b_l]
+    gone = np.isin(state["ids"], np.array([high for _, high in pairs], dtype=np.int64))
+    removed = int(comm.allreduce(int(gone.sum())))
+    keep = ~gone
+
+    mine = [f for f in fills if f[3] == comm.rank]
+    new_x = np.array([f[0] for f in mine], dtype=np.float64).reshape(-1, 2)
+    new_ids = np.array([state.next_id + f[4] for f in mine], dtype=np.int64)
+    new_v, new_p = _interpolate(new_x, x_l, fluid_l, v_l, p_l, physics)
+    n_new = len(new_x)
+    extra = {"x": new_x, "v": new_v, "p": new_p, "ids": new_ids,
+             "kind": np.full(n_new, FLUID, dtype=arrays["kind"].dtype),
+             "normal": np.zeros((n_new, 2)), "free_surface": np.zeros(n_new, dtype=bool),
+             "curvature": np.zeros(n_new)}
+    state.arrays = {name: np.concatenate([values[keep], extra[name]])
+                    for name, values in arrays.items()}
+    state.next_id += len(fills)
+    return Changes(added=len(fills), removed=removed)
+
+
+def _local_index(ids_l, pid):
+    hit = np.flatnonzero(ids_l == pid)
+    return int(hit[0]) if len(hit) else -1
+
+
+def _fill_candidates(x_l, ids_l, fluid_l, surface_l, normal_l, n_owned, settings, dx, walls):
+    """[(point, gap, key)] of the holes this rank owns; key: the corner ids, sorted. A point
+    beyond the tangent line of a free-surface corner, (q - x_s) . n_s > SURFACE_TOLERANCE dx,
+    is outside the fluid (the cusps where two drops meet) and is no hole."""
+    if fluid_l.sum() < 3:
+        return []
+    try:
+        triangles = Delaunay(x_l).simplices
+    except QhullError:  # fewer than 3 points off one line: no holes
+        return []
+    # Corners in id order, so every rank computes the same numbers for the same triangle.
+    order = np.argsort(ids_l[triangles], axis=1)
+    triangles = np.take_along_axis(triangles, order, axis=1)
+    owned = triangles[:, 0] < n_owned  # the lowest-id corner is owned here
+    bulk = fluid_l[triangles] & ~surface_l[triangles]
+    useful = owned & bulk.any(axis=1)
+    triangles = triangles[useful]
+    c = x_l[triangles]
+    edges = np.stack([np.linalg.norm(c[:, b] - c[:, a], axis=1)
+                      for a, b in ((1, 2), (2, 0), (0, 1))], axis=1)
+    short = (edges < settings.fill_edge * dx).all(axis=1)
+    triangles, c, edges = triangles[short], c[short], edges[short]
+    if not len(triangles):
+        return []
+    points = _circumcentres(c)
+    squared = edges ** 2
+    longest = np.argmax(edges, axis=1)
+    obtuse = 2 * squared.max(axis=1) > squared.sum(axis=1)
+    rows = np.arange(len(c))
+    middle = 0.5 * (c[rows, (longest + 1) % 3] + c[rows, (longest + 2) % 3])
+    points = np.where(obtuse[:, None], middle, points)
+    inside = ~beyond_surface(points, c, surface_l[triangles] & fluid_l[triangles],
+                             normal_l[triangles], SURFACE_TOLERANCE * dx)
+    gap, _ = cKDTree(x_l).query(points)
+    hole = inside & (gap > settings.fill_gap * dx)
+    if walls and hole.any():
+        side, distance, _ = nearest_wall(walls, points)
+        hole &= (side < 0) & (distance > 0.5 * dx)
+    keys = ids_l[triangles]
+    return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k])) for k in np.flatnonzero(hole)]
+
+
+def _circumcentres(c):
+    """Centres of the circles through the triangles' corners c[:, 0..2]."""
+    a, b = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+    d = 2 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+    aa, bb = (a * a).sum(axis=1), (b * b).sum(axis=1)
+    ux = (b[:, 1] * aa - a[:, 1] * bb) / d
+    uy = (a[:, 0] * bb - b[:, 0] * aa) / d
+    return c[:, 0] + np.stack([ux, uy], axis=1)
+
+
+def _choose_fills(comm, candidates, separation):
+    """The same choice on every rank: [(point, gap, key, rank, order)], the largest gaps first
+    (ties by key), none within `separation` of one chosen before."""
+    gathered = [(gap, key, point, rank) for rank, part in enumerate(comm.allgather(candidates))
+                for point, gap, key in part]
+    gathered.sort(key=lambda c: (-round(c[0], 12), c[1]))
+    chosen = []
+    for gap, key, point, rank in gathered:
+        if all(np.hypot(*(point - other[0])) >= separation for other in chosen):
+            chosen.append((point, gap, key, rank, len(chosen)))
+    return chosen
+
+
+def _merge_candidates(x_l, ids_l, fluid_l, n_owned, distance):
+    """[(distance, low id, high id)] of the fluid pairs closer than `distance` whose lower id is
+    owned here."""
+    fluid = np.flatnonzero(fluid_l)
+    if len(fluid) < 2:
+        return []
+    pairs = cKDTree(x_l[fluid]).query_pairs(distance, output_type="ndarray")
+    if not len(pairs):
+        return []
+    a, b = fluid[pairs[:, 0]], fluid[pairs[:, 1]]
+    swap = ids_l[a] > ids_l[b]
+    a, b = np.where(swap, b, a), np.where(swap, a, b)
+    owned = a < n_owned
+    d = np.linalg.norm(x_l[a] - x_l[b], axis=1)
+    return [(float(d[k]), int(ids_l[a[k]]), int(ids_l[b[k]])) for k in np.flatnonzero(owned)]
+
+
+def _choose_pairs(comm, candidates):
+    """[(low id, high id)]: the closest pairs first (ties by ids), each particle in one pair."""
+    gathered = sorted(c for part in comm.allgather(candidates) for c in part)
+    used, chosen = set(), []
+    for _, low, high in gathered:
+        if low not in used and high not in used:
+            used.update((low, high))
+            chosen.append((low, high))
+    return chosen
+
+
+def _interpolate(points, x_l, fluid_l, v_l, p_l, physics):
+    """v and p at `points` by the weighted linear least-squares fit f(y) = f0 + g.(y - x) of the
+    fluid particles within h (the mean of the nearest ones where the fit is degenerate)."""
+    n = len(points)
+    v, p = np.zeros((n, 2)), np.zeros(n)
+    if not n:
+        return v, p
+    fluid = np.flatnonzero(fluid_l)
+    tree = cKDTree(x_l[fluid])
+    for k, point in enumerate(points):
+        near = fluid[tree.query_ball_point(point, physics.h)]
+        d = (x_l[near] - point) / physics.h
+        w = weight((d * d).sum(axis=1), physics.alpha)
+        m = np.column_stack([np.ones(len(near)), d])
+        a = m.T @ (w[:, None] * m)
+        values = np.column_stack([v_l[near], p_l[near]])
+        if len(near) >= 3 and np.linalg.cond(a) < 1e8:
+            fit = np.linalg.solve(a, m.T @ (w[:, None] * values))[0]
+        else:
+            fit = (w @ values) / max(w.sum(), 1e-300) if len(near) else np.zeros(3)
+        v[k], p[k] = fit[:2], fit[2]
+    return v, p

@@ -1,0 +1,102 @@
+"""Particle management: holes are filled, crowded pairs merged, new particles get interpolated
+values, an intact cloud is left alone, and 1 and 2 ranks make the same particles."""
+import numpy as np
+from mpi4py import MPI
+from scipy.spatial import cKDTree
+
+from fpm_petsc.geometry import FLUID
+from fpm_petsc.simulation import Simulation
+
+from scenes import drop_scene
+
+HOLE_CENTRE, HOLE = np.array([0.1, 0.05]), 0.06  # takes out two neighbouring lattice particles
+CROWDED = (0.52, 0.5)  # a particle put 0.2 spacings from the lattice particle at (0.5, 0.5)
+
+
+def _gather(comm, state, name):
+    return np.concatenate(comm.allgather(state[name]))
+
+
+def _damaged_drop(comm, velocity=lambda x: np.zeros_like(x), pressure=lambda x: np.zeros(len(x))):
+    """A lattice drop (R = 1, spacing 0.1) with a hole at its centre and one crowded pair."""
+    sim = Simulation(comm, drop_scene(), quiet=True)
+    state = sim.state
+    keep = np.linalg.norm(state["x"] - HOLE_CENTRE, axis=1) > HOLE
+    state.arrays = {k: v[keep] for k, v in state.arrays.items()}
+    if comm.rank == 0:
+        extra = {"x": np.array([CROWDED]), "v": np.zeros((1, 2)), "p": np.zeros(1),
+                 "kind": np.array([FLUID], dtype=state["kind"].dtype), "normal": np.zeros((1, 2)),
+                 "ids": np.array([state.next_id]), "free_surface": np.zeros(1, dtype=bool),
+                 "curvature": np.zeros(1)}
+        state.arrays = {k: np.concatenate([v, extra[k]]) for k, v in state.arrays.items()}
+    state.next_id += 1
+    state.arrays["v"] = velocity(state["x"])
+    state.arrays["p"] = pressure(state["x"])
+    return sim
+
+
+def test_a_hole_is_filled_and_a_crowded_pair_merged(comm):
+    sim = _damaged_drop(comm)
+    before = comm.allreduce(sim.state.n)
+    first_new = sim.state.next_id
+    changes = sim.stepper.manage(sim.state)
+    x, ids = _gather(comm, sim.state, "x"), _gather(comm, sim.state, "ids")
+    assert changes.removed == 1
+    assert changes.added >= 1
+    assert len(x) == before + changes.added - changes.removed
+    assert len(np.unique(ids)) == len(ids)
+    new = ids >= first_new
+    assert new.sum() == changes.added
+    assert (np.linalg.norm(x[new] - HOLE_CENTRE, axis=1) < 2 * HOLE).all()  # only in the hole
+    # The hole is gone: no point of it is farther than fill_gap spacings from a particle.
+    grid = HOLE_CENTRE + np.stack(np.meshgrid(np.linspace(-0.1, 0.1, 21),
+                                              np.linspace(-0.1, 0.1, 21)), axis=-1).reshape(-1, 2)
+    gap, _ = cKDTree(x).query(grid)
+    assert gap.max() <= 0.1 * sim.scene.management["fill_gap"] * 1.05
+    # The crowded pair became one particle at its midpoint.
+    nearest, _ = cKDTree(x).query(x, k=2)
+    assert nearest[:, 1].min() > 0.5 * 0.1
+    assert np.isclose(np.linalg.norm(x - [0.51, 0.5], axis=1).min(), 0.0)
+
+
+def test_one_and_two_ranks_make_the_same_particles(comm):
+    results = []
+    for c in (comm, MPI.COMM_SELF):
+        sim = _damaged_drop(c)
+        sim.stepper.manage(sim.state)
+        ids, x = _gather(c, sim.state, "ids"), _gather(c, sim.state, "x")
+        order = np.argsort(ids)
+        results.append((ids[order], x[order]))
+    (ids, x), (ids1, x1) = results
+    assert np.array_equal(ids, ids1)
+    assert np.abs(x - x1).max() < 1e-12
+
+
+def test_new_particles_get_the_linear_fit_of_their_neighbours(comm):
+    velocity = lambda x: np.stack([1.0 + 2.0 * x[:, 0] - x[:, 1], 0.5 * x[:, 1]], axis=1)
+    pressure = lambda x: 3.0 - x[:, 0] + 4.0 * x[:, 1]
+    sim = _damaged_drop(comm, velocity, pressure)
+    first_new = sim.state.next_id
+    sim.stepper.manage(sim.state)
+    new = sim.state["ids"] >= first_new
+    x = sim.state["x"][new]
+    error_v = np.abs(sim.state["v"][new] - velocity(x)).max(initial=0.0)
+    error_p = np.abs(sim.state["p"][new] - pressure(x)).max(initial=0.0)
+    assert comm.allreduce(error_v, op=MPI.MAX) < 1e-10
+    assert comm.allreduce(error_p, op=MPI.MAX) < 1e-10
+    assert comm.allreduce(int(new.sum())) >= 1
+
+
+def test_an_intact_drop_is_left_alone(comm):
+    sim = Simulation(comm, drop_scene(), quiet=True)
+    x0 = _gather(comm, sim.state, "x")
+    changes = sim.stepper.manage(sim.state)
+    assert (changes.added, changes.removed) == (0, 0)
+    assert len(_gather(comm, sim.state, "x")) == len(x0)
+
+
+def test_management_can_be_switched_off(comm, tmp_path):
+    scene = drop_scene(extra="[management]\nenabled = false")
+    sim = Simulation(comm, scene, output=comm.bcast(str(tmp_path)), quiet=True)
+    assert sim.stepper.management is None
+    assert "management" not in sim.stepper.stage_names()
