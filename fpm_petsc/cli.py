@@ -5,6 +5,7 @@ database unchanged (-log_view, -fpm_pressure_ksp_type bcgs, ...). Only rank 0 pr
 """
 import argparse
 import os
+import signal
 import sys
 
 from . import __version__
@@ -108,14 +109,13 @@ def check(comm, args):
         sim = Simulation(comm, scene, quiet=True)
     except SceneError as error:
         return _fail(comm, str(error))
-    from .geometry import FLUID, WALL
+    from .geometry import KIND_NAMES
 
     kinds = sim.state["kind"]
-    n_fluid = comm.allreduce(int((kinds == FLUID).sum()))
-    n_wall = comm.allreduce(int((kinds == WALL).sum()))
+    counts = [(comm.allreduce(int((kinds == k).sum())), name) for k, name in KIND_NAMES.items()]
     if comm.rank == 0:
         print(f"scene      {scene.name} ({scene.path})")
-        print(f"particles  {n_fluid} fluid, {n_wall} wall; spacing "
+        print(f"particles  {', '.join(f'{n} {name}' for n, name in counts if n)}; spacing "
               f"{scene.particles['spacing']:g}, h {scene.particles['smoothing_length']:g}")
         print(f"effects    {', '.join(sim.effects)}")
         print(f"stages     {', '.join(sim.stepper.stage_names())}")
@@ -134,6 +134,9 @@ def _init_petsc(petsc_args):
     petsc4py.init([sys.argv[0]] + petsc_args)
     from petsc4py import PETSc
 
+    # Output piped into `head` and closed: end quietly like any Unix tool, instead of PETSc's
+    # signal handler aborting MPI with a crash report.
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     return PETSc
 
 

@@ -11,7 +11,8 @@ from .parallel import global_max, global_min, global_sum
 COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
            "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
            "y_min", "y_max", "front_x", "volume", "pressure_iterations", "pressure_residual",
-           "fallback_rows", "particles_added", "particles_removed", "wall_seconds")
+           "fallback_rows", "particles_added", "particles_removed", "particles_entered",
+           "particles_left", "wall_seconds")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
 

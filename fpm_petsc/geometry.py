@@ -4,9 +4,9 @@ Fluid bodies are filled with a lattice of the scene's spacing (kept exactly on a
 jittered or stratified-random inside if asked, with particles placed along curved and polygonal
 outlines at about the spacing and the interior kept half a spacing inside them (DESIGN.md
 section 7: clipped lattices without boundary particles blew up). Fluid particles closer than
-0.9 spacings to a wall are left out: the first fluid layer sits a spacing from a wall. Walls are
-polylines with the fluid on their left; their particles carry the outward (into the wall) unit
-normal. Candidate k of body b gets the permanent id offset_b + k, the same on any rank count.
+0.9 spacings to a wall or boundary are left out: the first fluid layer sits a spacing from it.
+Walls, inflow and outflow boundaries are polylines with the fluid on their left; their particles
+carry the outward (away from the fluid) unit normal. Candidate k of body b gets the permanent id offset_b + k, the same on any rank count.
 """
 from dataclasses import dataclass
 
@@ -20,21 +20,23 @@ KIND_NAMES = {FLUID: "fluid", WALL: "wall", INFLOW: "inflow", OUTFLOW: "outflow"
 
 @dataclass
 class Particles:
-    """Per-particle arrays of one rank's share: position, velocity, kind, normal, permanent id."""
+    """Per-particle arrays of one rank's share: position, velocity, pressure, kind, normal,
+    permanent id."""
 
     x: np.ndarray
     v: np.ndarray
+    p: np.ndarray
     kind: np.ndarray
     normal: np.ndarray
     ids: np.ndarray
 
     def arrays(self):
-        return {"x": self.x, "v": self.v, "kind": self.kind, "normal": self.normal, "ids": self.ids}
+        return {k: getattr(self, k) for k in ("x", "v", "p", "kind", "normal", "ids")}
 
     @classmethod
     def concatenate(cls, parts):
         return cls(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in
-                      ("x", "v", "kind", "normal", "ids")})
+                      ("x", "v", "p", "kind", "normal", "ids")})
 
 
 
@@ -152,7 +154,7 @@ def _shift(k, layout, jitter, seed, step):
 
 
 def wall_points(wall, dx):
-    """(positions, outward unit normals) of the particles along a wall polyline."""
+    """(positions, outward unit normals) of the particles along a wall (or boundary) polyline."""
     line = np.array(wall.polyline, dtype=np.float64)
     points, normals = [], []
     for s, (a, b) in enumerate(zip(line[:-1], line[1:])):
@@ -175,6 +177,32 @@ def wall_points(wall, dx):
         points, normals = points[:-1], normals[:-1]
     normals /= np.linalg.norm(normals, axis=1)[:, None]
     return points, normals
+
+
+def closed_loops(lines, tolerance=1e-9):
+    """The closed polygons that polylines (walls and boundaries, as point arrays) make when
+    joined end to end (either orientation); lines left open are dropped."""
+    pending = [np.asarray(line, dtype=np.float64) for line in lines]
+    scale = max((np.abs(line).max() for line in pending), default=1.0)
+    same = lambda a, b: np.linalg.norm(a - b) <= tolerance * max(scale, 1.0)
+    loops = []
+    while pending:
+        chain = pending.pop(0)
+        grown = True
+        while grown and not same(chain[0], chain[-1]):
+            grown = False
+            for k, line in enumerate(pending):
+                for candidate in (line, line[::-1]):
+                    if same(chain[-1], candidate[0]):
+                        chain = np.concatenate([chain, candidate[1:]])
+                        pending.pop(k)
+                        grown = True
+                        break
+                if grown:
+                    break
+        if len(chain) > 3 and same(chain[0], chain[-1]):
+            loops.append(chain)
+    return loops
 
 
 def nearest_wall(walls, x):
@@ -200,17 +228,20 @@ def nearest_wall(walls, x):
 
 
 def initial_particles(scene, rank=0, size=1):
-    """This rank's share of the scene's fluid and wall particles (local; the same particles,
-    with the same ids, for any number of ranks)."""
-    p = scene.particles
-    dx = p["spacing"]
+    """This rank's share of the scene's fluid, wall, inflow and outflow particles (local; the
+    same particles, with the same ids, for any number of ranks). Inflow particles fill a buffer
+    of inflow_layers() layers behind the inflow line and carry its velocity; outflow particles
+    sit on their line and carry its pressure."""
+    settings = scene.particles
+    dx = settings["spacing"]
+    p0 = scene.fluid["ambient_pressure"]
     parts, offset = [], 0
     for body in scene.bodies:
         count, place = body_candidates(body, dx)
         k = index_share(count, rank, size)
-        x, keep = place(k, p["layout"], p["jitter"], p["seed"] + offset)
-        if scene.walls:
-            _, near, _ = nearest_wall(scene.walls, x)
+        x, keep = place(k, settings["layout"], settings["jitter"], settings["seed"] + offset)
+        if scene.walls or scene.boundaries:
+            _, near, _ = nearest_wall(scene.walls + scene.boundaries, x)
             keep &= near >= 0.9 * dx
         x, k = x[keep], k[keep]
         v = np.tile(np.array(body.velocity), (len(x), 1))
@@ -218,17 +249,50 @@ def initial_particles(scene, rank=0, size=1):
             centre = _centroid(body)
             r = x - centre
             v += body.angular_velocity * np.stack([-r[:, 1], r[:, 0]], axis=1)
-        parts.append(Particles(x=x, v=v, kind=np.full(len(x), FLUID, np.int8),
-                               normal=np.zeros_like(x), ids=offset + k))
+        parts.append(Particles(x=x, v=v, p=np.full(len(x), p0),
+                               kind=np.full(len(x), FLUID, np.int8), normal=np.zeros_like(x),
+                               ids=offset + k))
         offset += count
     for wall in scene.walls:
         points, normals = wall_points(wall, dx)
         k = index_share(len(points), rank, size)
-        parts.append(Particles(x=points[k], v=np.zeros((len(k), 2)),
+        parts.append(Particles(x=points[k], v=np.zeros((len(k), 2)), p=np.full(len(k), p0),
                                kind=np.full(len(k), WALL, np.int8), normal=normals[k],
                                ids=offset + k))
         offset += len(points)
+    layers = inflow_layers(settings["smoothing_length"], dx)
+    for boundary in scene.boundaries:
+        points, normals = boundary_points(boundary, scene.walls, dx)
+        if boundary.kind == "inflow":  # the buffer behind the line, a layer a spacing apart,
+            # every other row half a spacing deeper, so that rows do not all enter at once
+            stagger = 0.5 * (np.arange(len(points)) % 2)[:, None]
+            points = np.concatenate([points + (k + stagger) * dx * normals
+                                     for k in range(layers)])
+            normals = np.tile(normals, (layers, 1))
+        k = index_share(len(points), rank, size)
+        kind = INFLOW if boundary.kind == "inflow" else OUTFLOW
+        velocity = boundary.velocity if kind == INFLOW else (0.0, 0.0)
+        pressure = boundary.pressure if kind == OUTFLOW else p0
+        parts.append(Particles(x=points[k], v=np.tile(np.array(velocity), (len(k), 1)),
+                               p=np.full(len(k), pressure), kind=np.full(len(k), kind, np.int8),
+                               normal=normals[k], ids=offset + k))
+        offset += len(points)
     return Particles.concatenate(parts)
+
+
+def inflow_layers(h, dx):
+    """Layers of the inflow buffer: enough to fill a stencil radius h behind the line."""
+    return int(np.ceil(h / dx - 1e-9))
+
+
+def boundary_points(boundary, walls, dx):
+    """(positions, outward unit normals) of an inflow or outflow polyline's particles, without
+    those within half a spacing of a wall (the corners a wall already holds)."""
+    points, normals = wall_points(boundary, dx)
+    if walls:
+        _, near, _ = nearest_wall(walls, points)
+        points, normals = points[near >= 0.5 * dx], normals[near >= 0.5 * dx]
+    return points, normals
 
 
 def _centroid(body):

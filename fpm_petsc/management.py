@@ -6,7 +6,7 @@ The smoothing length stays as the scene gave it, so the cloud is kept at about i
   `fill_edge` dx and at least one fluid corner that is not on the free surface, the candidate
   point is the circumcentre (acute triangles) or the middle of the longest edge (obtuse ones,
   whose circumcentre lies outside them). Where its nearest particle is farther than `fill_gap` dx
-  (and a wall farther than half a spacing) a fluid particle is added, the largest gaps first and
+  (and a wall or open boundary line farther than half a spacing, on the fluid side) a fluid particle is added, the largest gaps first and
   none within `fill_gap` dx of another new one. Its v and p are the weighted linear least-squares
   fit of its fluid neighbours within h (the first-order WLS fit).
 - *merge*: fluid pairs closer than `merge_distance` dx become one particle at their midpoint with
@@ -52,7 +52,8 @@ class Changes:
 
 def manage(comm, state, local, settings, physics, walls):
     """Fill the holes and merge the crowded pairs of `state` in place (collective); `local` is
-    the view (ghosts, neighbours) of the positions the state has now. Returns the Changes."""
+    the view (ghosts, neighbours) of the positions the state has now; `walls`: the walls and
+    open boundaries no new particle may be near or behind. Returns the Changes."""
     dx = physics.spacing
     halo = local.halo
     x_l = local.x

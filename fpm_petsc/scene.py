@@ -293,6 +293,27 @@ def _body(path, where, raw):
                 angular_velocity=values["angular_velocity"], params=params)
 
 
+def _boundary(path, where, values):
+    """An inflow (prescribed velocity, pointing into the fluid) or outflow (prescribed
+    pressure) boundary."""
+    given, needed = ("velocity", "pressure") if values["kind"] == "inflow" else \
+        ("pressure", "velocity")
+    if values[given] is None:
+        raise SceneError(path, f"{where}.{given}", f"is required for an {values['kind']}")
+    if values[needed] is not None:
+        raise SceneError(path, f"{where}.{needed}", f"is not a setting of an {values['kind']}")
+    line = np.array(values["polyline"])
+    edges = np.diff(line, axis=0)
+    if (np.linalg.norm(edges, axis=1) == 0).any():
+        raise SceneError(path, f"{where}.polyline", "has repeated points")
+    if values["kind"] == "inflow":
+        outward = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+        if (outward @ np.array(values["velocity"]) >= 0).any():
+            raise SceneError(path, f"{where}.velocity", "must point into the fluid, which lies "
+                                                        "on the left walking along the polyline")
+    return Boundary(**values)
+
+
 def _list_of_tables(path, name, raw):
     if raw is None:
         return []
@@ -325,13 +346,7 @@ def parse(text, path="<scene>"):
     boundaries = []
     for k, b in enumerate(_list_of_tables(path, "boundary", raw.get("boundary"))):
         values = _table(path, f"boundary[{k}]", BOUNDARY_FIELDS, b)
-        if values["kind"] == "inflow" and values["velocity"] is None:
-            raise SceneError(path, f"boundary[{k}].velocity", "is required for an inflow")
-        if values["kind"] == "outflow" and values["pressure"] is None:
-            raise SceneError(path, f"boundary[{k}].pressure", "is required for an outflow")
-        boundaries.append(Boundary(**values))
-        raise SceneError(path, f"boundary[{k}]", "inflow and outflow boundaries are not "
-                                                 "supported yet by this version")
+        boundaries.append(_boundary(path, f"boundary[{k}]", values))
     unknown = set(sections["output"]["fields"]) - set(SNAPSHOT_FIELDS)
     if unknown:
         raise SceneError(path, "output.fields", f"unknown field {sorted(unknown)[0]!r} (known: "

@@ -13,7 +13,8 @@ from mpi4py import MPI
 
 from . import __version__
 from .diagnostics import COLUMNS, measure
-from .geometry import FLUID, WALL, _winding_inside, initial_particles, nearest_wall
+from .geometry import (FLUID, INFLOW, OUTFLOW, WALL, _winding_inside, closed_loops,
+                       initial_particles, nearest_wall)
 from .io import write_particles
 from .io.checkpoint import read_checkpoint, write_checkpoint
 from .io.xdmf import entries_from_files, write_index, write_single
@@ -23,6 +24,9 @@ from .pressure import make_solver
 from .scene import SceneError
 from .stepper import STATE_FIELDS, Physics, State, Stepper
 from .wls import DegenerateStencilError, derivative_stencils
+
+
+PARTICLE_COUNTS = ("particles_added", "particles_removed", "particles_entered", "particles_left")
 
 
 class RunStopped(RuntimeError):
@@ -50,11 +54,10 @@ def management_of(scene):
 
 
 def effects_of(comm, scene, state):
-    """The scene's effects; the free surface only where some fluid is not enclosed by a closed
-    wall (collective)."""
+    """The scene's effects; the free surface only where some fluid is not enclosed by walls and
+    boundaries joined into closed loops (collective)."""
     effects = scene.effects()
-    closed = [np.array(w.polyline) for w in scene.walls if np.allclose(w.polyline[0],
-                                                                       w.polyline[-1])]
+    closed = closed_loops([w.polyline for w in scene.walls + scene.boundaries])
     if closed:
         fluid = state["x"][state["kind"] == FLUID]
         enclosed = np.zeros(len(fluid), dtype=bool)
@@ -69,7 +72,7 @@ def initial_state(comm, scene):
     """The scene's particles spread over comm by RCB, with its checks (collective)."""
     part = initial_particles(scene, comm.rank, comm.size)
     n = len(part.ids)
-    arrays = dict(part.arrays(), p=np.full(n, scene.fluid["ambient_pressure"]),
+    arrays = dict(part.arrays(),
                   free_surface=np.zeros(n, dtype=bool), curvature=np.zeros(n))
     _check_bodies(comm, scene, arrays)
     rcb = RCB.build(comm, arrays["x"])
@@ -105,7 +108,7 @@ class Simulation:
         self.quiet = quiet
         self.physics = physics_of(scene)
         self.next_output, self.snapshot_index, self.restarted = 0.0, 0, restart is not None
-        self.added = self.removed = 0  # particles made and removed by management in this run
+        self.particle_counts = dict.fromkeys(PARTICLE_COUNTS, 0)  # in this run
         if restart is None:
             self.state, rcb = initial_state(comm, scene)
         else:
@@ -118,7 +121,7 @@ class Simulation:
                                   stopping=pressure["stopping"],
                                   relaxation=pressure["relaxation"])
         self.stepper = Stepper(comm, self.physics, self.effects, scene.walls, self.solver,
-                               management_of(scene))
+                               management_of(scene), boundaries=scene.boundaries)
         self.stepper.decomposition = rcb
         self._check_stencils()
         self._snapshots = []  # (time, file, datasets) of the snapshots written, for the index
@@ -271,10 +274,10 @@ class Simulation:
                    n_free_surface=info.n_free_surface,
                    pressure_iterations=info.pressure_iterations,
                    pressure_residual=info.pressure_residual,
-                   fallback_rows=info.fallback_rows, particles_added=info.particles_added,
-                   particles_removed=info.particles_removed, wall_seconds=wall)
-        self.added += info.particles_added
-        self.removed += info.particles_removed
+                   fallback_rows=info.fallback_rows, wall_seconds=wall)
+        for name in PARTICLE_COUNTS:
+            row[name] = getattr(info, name)
+            self.particle_counts[name] += row[name]
         return row
 
     def _check_health(self, row, info):
@@ -361,7 +364,10 @@ class Simulation:
             "scene": self.scene.name, "ranks": comm.size,
             "particles": {"fluid": comm.allreduce(int((kinds == FLUID).sum())),
                           "wall": comm.allreduce(int((kinds == WALL).sum())),
-                          "added": self.added, "removed": self.removed},
+                          "inflow": comm.allreduce(int((kinds == INFLOW).sum())),
+                          "outflow": comm.allreduce(int((kinds == OUTFLOW).sum())),
+                          **{k.replace("particles_", ""): v
+                             for k, v in self.particle_counts.items()}},
             "steps": steps, "time": self.state.time,
             "solver": {"name": self.solver_name, "rtol": self.scene.pressure["rtol"],
                        "max_iterations": self.scene.pressure["max_iterations"],

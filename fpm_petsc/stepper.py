@@ -14,8 +14,9 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from .geometry import FLUID, WALL, nearest_wall
+from .geometry import FLUID, INFLOW, OUTFLOW, WALL, inflow_layers, nearest_wall
 from .kernels.taylor import weight
+from .boundaries import drain_outflow, feed_inflow
 from .management import manage
 from .neighbours import Neighbours, find_neighbours
 from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
@@ -88,8 +89,10 @@ class StepInfo:
     pressure_converged: bool = True
     n_free_surface: int = 0
     fallback_rows: int = 0
-    particles_added: int = 0
-    particles_removed: int = 0
+    particles_added: int = 0  # by management (fills)
+    particles_removed: int = 0  # by management (merges)
+    particles_entered: int = 0  # through inflow boundaries
+    particles_left: int = 0  # through outflow boundaries
     extra: dict = field(default_factory=dict)
 
 
@@ -114,8 +117,11 @@ class Physics:
 class Stepper:
     """One projection step at a time over the owned particles of this rank (collective)."""
 
-    def __init__(self, comm, physics, effects, walls, solver, management=None):
+    def __init__(self, comm, physics, effects, walls, solver, management=None, boundaries=()):
         self.comm = comm
+        self.inflows = tuple(b for b in boundaries if b.kind == "inflow")
+        self.outflows = tuple(b for b in boundaries if b.kind == "outflow")
+        self.inflow_layers = inflow_layers(physics.h, physics.spacing)
         self.management = management  # Management settings, or None: the cloud is left alone
         self.physics = physics
         self.effects = tuple(effects)
@@ -131,9 +137,10 @@ class Stepper:
 
     def stage_names(self):
         """The stages of a step, in order: the fixed ones and those of the active effects."""
-        optional = ("free_surface", "surface_tension", "viscosity", "gravity")
-        order = ["management", "move", "distribute", "neighbours", "free_surface", "surface_tension",
-                 "stencils", "viscosity", "gravity", "pressure", "correction"]
+        optional = ("inflow", "outflow", "free_surface", "surface_tension", "viscosity", "gravity")
+        order = ["inflow", "management", "move", "outflow", "distribute", "neighbours",
+                 "free_surface", "surface_tension", "stencils", "viscosity", "gravity", "pressure",
+                 "correction"]
         return [s for s in order if (s not in optional or self.has(s))
                 and (s != "management" or self.management)]
 
@@ -141,17 +148,28 @@ class Stepper:
 
     def step(self, state, dt):
         """Advance `state` by dt in place; returns the StepInfo (collective)."""
-        changes = None
+        counts = dict(particles_added=0, particles_removed=0, particles_entered=0,
+                      particles_left=0)
+        if self.has("inflow"):
+            view = self._current_view(state)
+            with self.timers("inflow"):
+                counts["particles_entered"] = feed_inflow(self.comm, state, view, self.inflows,
+                                                          self.inflow_layers, self.physics.spacing)
+            self._forget_view()
         if self.management and state.step % self.management.every == 0:
             changes = self.manage(state)
+            counts.update(particles_added=changes.added, particles_removed=changes.removed)
         with self.timers("move"):
             self._move(state, dt)
-        if self.last_local is not None:
-            self.last_local.halo.destroy()
+        if self.has("outflow"):
+            with self.timers("outflow"):
+                counts["particles_left"] = drain_outflow(self.comm, state, self.outflows,
+                                                         self.physics.h)
+        self._forget_view()
         local, ops, info = self.geometry(state)
         info = self.advance_velocity(state, local, ops, dt, info)
-        if changes:
-            info.particles_added, info.particles_removed = changes.added, changes.removed
+        for name, count in counts.items():
+            setattr(info, name, count)
         self.last_local = local  # the positions have not moved since: the diagnostics reuse it
         state.time += dt
         state.step += 1
@@ -161,14 +179,24 @@ class Stepper:
         """Fill the holes and merge the crowded pairs (management.py) on the positions as they
         are; on a run's first step the geometry (flags, normals) is computed for it first
         (collective). Returns the Changes."""
+        view = self._current_view(state)
+        with self.timers("management"):
+            changes = manage(self.comm, state, view, self.management, self.physics,
+                             self.walls + self.inflows + self.outflows)
+        self._forget_view()
+        return changes
+
+    def _current_view(self, state):
+        """The LocalView of the positions as they are (the last step's, or computed now)."""
         if self.last_local is None:
             self.last_local = self.geometry(state)[0]
-        with self.timers("management"):
-            changes = manage(self.comm, state, self.last_local, self.management, self.physics,
-                             self.walls)
-        self.last_local.halo.destroy()
-        self.last_local = None  # the particles changed: the view is stale
-        return changes
+        return self.last_local
+
+    def _forget_view(self):
+        """The particles moved or changed: the last view is stale."""
+        if self.last_local is not None:
+            self.last_local.halo.destroy()
+        self.last_local = None
 
     def geometry(self, state):
         """Everything that depends on the positions only: distribution, ghosts, neighbours, free
@@ -181,7 +209,7 @@ class Stepper:
         if self.has("free_surface"):
             with self.timers("free_surface"):
                 self._free_surface(state, local)
-        if self.walls:
+        if self.walls or self.has("inflow") or self.has("outflow"):
             self._drop_uncovered_walls(state, local)
         if self.has("surface_tension"):
             with self.timers("surface_tension"):
@@ -208,7 +236,9 @@ class Stepper:
             p, solve = self._pressure(state, local, ops, v_star, dt)
         with self.timers("correction"):
             grad_p = ops.grad(local.halo.extend(p))
-            state.arrays["v"] = np.where(fluid[:, None], v_star - dt / ph.rho * grad_p, 0.0)
+            buffers = (state["kind"] == INFLOW) | (state["kind"] == OUTFLOW)
+            kept = np.where(buffers[:, None], state["v"], 0.0)
+            state.arrays["v"] = np.where(fluid[:, None], v_star - dt / ph.rho * grad_p, kept)
             state.arrays["p"] = p
         info.pressure_iterations, info.pressure_residual = solve.iterations, solve.residual
         info.pressure_converged = solve.converged
@@ -216,11 +246,13 @@ class Stepper:
         return info
 
     def _move(self, state, dt):
-        """x^{n+1} = x^n + dt v^n for fluid particles; none ends closer than a quarter spacing to
-        a wall or behind it (pushed back along the wall normal, normal velocity removed)."""
+        """x^{n+1} = x^n + dt v^n for fluid and buffer (inflow, outflow) particles; no fluid particle ends
+        closer than a quarter spacing to a wall or behind it (pushed back along the wall normal,
+        normal velocity removed)."""
         fluid = state["kind"] == FLUID
         x, v = state["x"], state["v"]
-        x[fluid] += dt * v[fluid]
+        moving = fluid | (state["kind"] == INFLOW) | (state["kind"] == OUTFLOW)  # the buffers
+        x[moving] += dt * v[moving]
         if not self.walls or not fluid.any():
             return
         idx = np.flatnonzero(fluid)
@@ -280,7 +312,7 @@ class Stepper:
             nbrs = local.neighbours
             near = np.bincount(nbrs.rows(), weights=was[nbrs.idx], minlength=state.n) > 0
             candidates = np.flatnonzero(fluid & (near | state["free_surface"]))
-        flags = detect(local.x, candidates, local.fluid_l, local.kind == WALL, local.normal,
+        flags = detect(local.x, candidates, local.fluid_l, ~local.fluid_l, local.normal,
                        ph.beta * ph.h)
         surface = np.zeros(state.n, dtype=bool)
         surface[candidates[flags]] = True
@@ -324,15 +356,19 @@ class Stepper:
 
     def _wall_velocity_for_viscosity(self, state, local):
         """Local velocities for the viscous term: no-slip walls at rest, free-slip walls with the
-        tangential velocity of the fluid beside them."""
-        v = np.where((state["kind"] == FLUID)[:, None], state["v"], 0.0)
-        if not self.physics.no_slip:
-            v = self._walls_follow_fluid(state, local, v, normal_part=None)
+        tangential velocity of the fluid beside them, inflow particles with the inflow velocity,
+        outflow particles with the velocity of the fluid beside them (dv/dn = 0)."""
+        kind = state["kind"]
+        v = np.where(((kind == FLUID) | (kind == INFLOW))[:, None], state["v"], 0.0)
+        if not self.physics.no_slip or self.has("outflow"):
+            v = self._boundaries_follow_fluid(state, local, v, normal_part=None,
+                                              walls=not self.physics.no_slip)
         return local.halo.extend(v)
 
-    def _walls_follow_fluid(self, state, local, v_owned, normal_part):
-        """Owned velocities with each wall particle given the tangential part of the weighted
-        mean of its fluid neighbours' v_owned, plus `normal_part` (per wall) along its normal."""
+    def _boundaries_follow_fluid(self, state, local, v_owned, normal_part, walls=True):
+        """Owned velocities with each wall particle (if `walls`) given the tangential part of the
+        weighted mean of its fluid neighbours' v_owned, each outflow particle that whole mean,
+        and walls and inflow particles `normal_part` (per particle) along their normals."""
         ph = self.physics
         v_l = local.halo.extend(v_owned)
         nbrs = local.neighbours
@@ -343,13 +379,16 @@ class Stepper:
         total = np.bincount(rows, weights=w, minlength=state.n)
         mean = np.stack([np.bincount(rows, weights=w * v_l[nbrs.idx, a], minlength=state.n)
                          for a in range(2)], axis=1) / np.maximum(total, 1e-300)[:, None]
-        walls = state["kind"] == WALL
+        kind = state["kind"]
         n = state["normal"]
-        tangential = mean - np.einsum("ij,ij->i", mean, n)[:, None] * n
         out = v_owned.copy()
-        out[walls] = tangential[walls]
+        if walls:
+            tangential = mean - np.einsum("ij,ij->i", mean, n)[:, None] * n
+            out[kind == WALL] = tangential[kind == WALL]
+        out[kind == OUTFLOW] = mean[kind == OUTFLOW]
         if normal_part is not None:
-            out[walls] += normal_part[walls, None] * n[walls]
+            pushed = (kind == WALL) | (kind == INFLOW)
+            out[pushed] += normal_part[pushed, None] * n[pushed]
         return out
 
     def _exposed(self, state, local):
@@ -373,20 +412,21 @@ class Stepper:
         return count >= MIN_FLUID_NEIGHBOURS_OF_WALL
 
     def _pressure(self, state, local, ops, v_star, dt):
-        """Solve Lap p = rho div v* / dt; walls: dp/dn = (rho / dt) v*.n with v*.n = dt g.n;
-        free surface: p = p0 + sigma kappa + 2 mu n.grad(v*).n."""
+        """Solve Lap p = rho div v* / dt; walls and inflow: dp/dn = (rho / dt) (v* - v_b).n with
+        (v* - v_b).n = dt g.n; free surface: p = p0 + sigma kappa + 2 mu n.grad(v*).n; outflow:
+        its prescribed pressure (kept in state p)."""
         ph = self.physics
         kind = state["kind"]
-        fluid, walls = kind == FLUID, kind == WALL
         g_normal = state["normal"] @ ph.gravity if self.has("gravity") else np.zeros(state.n)
-        v_div = self._walls_follow_fluid(state, local, v_star, normal_part=dt * g_normal) \
-            if walls.any() else v_star
+        v_div = self._boundaries_follow_fluid(state, local, v_star, normal_part=dt * g_normal) \
+            if (kind != FLUID).any() else v_star
         v_div_l = local.halo.extend(v_div)
         source = ph.rho / dt * ops.div(v_div_l)
         row_kind = np.full(state.n, INTERIOR, dtype=np.int8)
-        row_kind[walls & local.active] = NEUMANN
-        row_kind[state["free_surface"] | ~local.active] = DIRICHLET  # inactive rows: decoupled
-        dirichlet = np.full(state.n, ph.p0)
+        row_kind[((kind == WALL) | (kind == INFLOW)) & local.active] = NEUMANN
+        outflow = kind == OUTFLOW
+        row_kind[state["free_surface"] | outflow | ~local.active] = DIRICHLET  # inactive: decoupled
+        dirichlet = np.where(outflow, state["p"], ph.p0)
         surface = state["free_surface"]
         if self.has("surface_tension"):
             dirichlet[surface] += ph.sigma * state["curvature"][surface]
@@ -399,7 +439,9 @@ class Stepper:
         rhs = rows.rhs(source, ph.rho * g_normal, dirichlet)
         system = PoissonSystem(coupling=rows.coupling, rhs=rhs, halo=local.halo)
         self.solver.prepare(system)
-        return self.solver.solve(system, state["p"])
+        p, info = self.solver.solve(system, state["p"])
+        p[outflow] = dirichlet[outflow]  # exactly, so that the prescribed value never drifts
+        return p, info
 
 
 @dataclass
