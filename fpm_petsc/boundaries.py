@@ -69,9 +69,9 @@ def drain_outflow(comm, state, outflows, h):
     pressure = np.array([b.pressure for b in outflows])
     state["kind"][fluid[crossed]] = OUTFLOW
     state["p"][fluid[crossed]] = pressure[nearest[crossed]]
-    moving = np.flatnonzero((state["kind"] == OUTFLOW) & (np.abs(state["v"]).sum(axis=1) > 0))
-    side, _, _ = nearest_wall(outflows, state["x"][moving])
+    buffer = np.flatnonzero(state["kind"] == OUTFLOW)  # the line's own particles: side 0
+    side, _, _ = nearest_wall(outflows, state["x"][buffer])
     gone = np.zeros(state.n, dtype=bool)
-    gone[moving[side > h]] = True
+    gone[buffer[side > h]] = True
     state.arrays = {name: values[~gone] for name, values in state.arrays.items()}
     return int(comm.allreduce(int(crossed.sum())))

@@ -47,9 +47,10 @@ def _front_and_volume(comm, state, local, physics, fluid):
     """front_x: the largest x of fluid particles with >= 5 fluid neighbours within h; volume:
     the area of the Delaunay triangles of the fluid and boundary particles that have a fluid
     corner and all edges below 3 spacings, each counted by the rank that owns its lowest-id
-    corner, unless the triangle's centre lies beyond the tangent of a free-surface corner (the
-    gas in the cusp where two drops meet). The boundary particles close the strip between a wall and the first fluid layer
-    (without them a box of 0.1 x 0.2 at spacing 0.0042 measured 0.01844, with them 0.02006)."""
+    corner, unless the triangle's centre lies beyond the tangent of a free-surface corner (gas,
+    as in the cusp where two drops meet). The boundary particles close the strip between a wall
+    and the first fluid layer (without them a box of 0.1 x 0.2 at spacing 0.0042 measured
+    0.01844, with them 0.02006)."""
     nbrs = local.neighbours
     fluid_neighbours = np.bincount(nbrs.rows(), weights=local.fluid_l[nbrs.idx],
                                    minlength=state.n)
@@ -72,7 +73,8 @@ def _front_and_volume(comm, state, local, physics, fluid):
         mine = tri[np.arange(len(tri)), first] < state.n
         surface_l = local.halo.extend(state["free_surface"])[tri] & local.fluid_l[tri]
         gas = beyond_surface(corners.mean(axis=1), corners, surface_l,
-                             local.halo.extend(state["normal"])[tri], SURFACE_TOLERANCE * physics.spacing)
+                             local.halo.extend(state["normal"])[tri],
+                             SURFACE_TOLERANCE * physics.spacing)
         keep = short & mine & local.fluid_l[tri].any(axis=1) & ~gas
         a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]
         area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])

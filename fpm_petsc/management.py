@@ -143,7 +143,8 @@ def _fill_candidates(x_l, ids_l, fluid_l, surface_l, normal_l, n_owned, settings
         side, distance, _ = nearest_wall(walls, points)
         hole &= (side < 0) & (distance > 0.5 * dx)
     keys = ids_l[triangles]
-    return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k])) for k in np.flatnonzero(hole)]
+    return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k]))
+            for k in np.flatnonzero(hole)]
 
 
 def _circumcentres(c):

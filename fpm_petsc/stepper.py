@@ -14,9 +14,9 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from .boundaries import drain_outflow, feed_inflow
 from .geometry import FLUID, INFLOW, OUTFLOW, WALL, inflow_layers, nearest_wall
 from .kernels.taylor import weight
-from .boundaries import drain_outflow, feed_inflow
 from .management import manage
 from .neighbours import Neighbours, find_neighbours
 from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
@@ -246,9 +246,9 @@ class Stepper:
         return info
 
     def _move(self, state, dt):
-        """x^{n+1} = x^n + dt v^n for fluid and buffer (inflow, outflow) particles; no fluid particle ends
-        closer than a quarter spacing to a wall or behind it (pushed back along the wall normal,
-        normal velocity removed)."""
+        """x^{n+1} = x^n + dt v^n for fluid and buffer (inflow, outflow) particles; no fluid
+        particle ends closer than a quarter spacing to a wall or behind it (pushed back along the
+        wall normal, normal velocity removed)."""
         fluid = state["kind"] == FLUID
         x, v = state["x"], state["v"]
         moving = fluid | (state["kind"] == INFLOW) | (state["kind"] == OUTFLOW)  # the buffers
@@ -286,12 +286,16 @@ class Stepper:
                          neighbours=nbrs, active=np.ones(state.n, dtype=bool), fluid_l=fluid_l)
 
     def _drop_uncovered_walls(self, state, local):
-        """Wall particles take part in the step only where at least MIN_FLUID_NEIGHBOURS_OF_WALL
-        of their neighbours are bulk (not free-surface) fluid; the others leave every stencil.
+        """Wall and boundary particles take part in the step only where at least
+        MIN_FLUID_NEIGHBOURS_OF_WALL of their neighbours are bulk (not free-surface) fluid and,
+        for walls, no empty test circle fits on them (the free surface meets the wall there: with
+        those walls active, their extrapolated pressure fell below p0 at the dam break's left
+        wall and pulled the fluid up it); the others leave every stencil.
         Giving uncovered walls p0 instead contradicts hydrostatics (a tank at rest sank at its
         top corners), and letting them take part made the floor ahead of a front a pressure
         source (DESIGN.md section 7)."""
-        active = (state["kind"] == FLUID) | (self._covered(state, local) & ~self._exposed(state, local))
+        covered = self._covered(state, local) & ~self._exposed(state, local)
+        active = (state["kind"] == FLUID) | covered
         keep = local.halo.extend(active)[local.neighbours.idx]
         rows = local.neighbours.rows()[keep]
         ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=state.n))])
@@ -399,7 +403,7 @@ class Stepper:
             return exposed
         rows = np.flatnonzero(state["kind"] == WALL)
         if len(rows):
-            exposed[rows] = detect(local.x, rows, local.fluid_l, local.kind == WALL, local.normal,
+            exposed[rows] = detect(local.x, rows, local.fluid_l, ~local.fluid_l, local.normal,
                                    self.physics.beta * self.physics.h)
         return exposed
 
@@ -425,7 +429,8 @@ class Stepper:
         row_kind = np.full(state.n, INTERIOR, dtype=np.int8)
         row_kind[((kind == WALL) | (kind == INFLOW)) & local.active] = NEUMANN
         outflow = kind == OUTFLOW
-        row_kind[state["free_surface"] | outflow | ~local.active] = DIRICHLET  # inactive: decoupled
+        # Inactive rows are decoupled identity rows.
+        row_kind[state["free_surface"] | outflow | ~local.active] = DIRICHLET
         dirichlet = np.where(outflow, state["p"], ph.p0)
         surface = state["free_surface"]
         if self.has("surface_tension"):

@@ -27,11 +27,12 @@ DATA = next(d for d in (os.path.join(ROOT, "..", "shared", "data"),
                         os.path.join(ROOT, "scripts", "reference"))
             if os.path.exists(os.path.join(d, "martin_moyce_1952_front_n2.csv")))
 CASES = ("dam_break", "drop_circle", "drop_octagon", "drop_square", "collision_head_on",
-         "collision_off_centre")
+         "collision_off_centre", "channel_poiseuille")
 G, A = 9.81, 0.1  # dam break: gravity, column width
 STAGES = ("management", "move", "distribute", "neighbours", "free_surface", "surface_tension",
           "stencils",
-          "viscosity", "gravity", "pressure", "correction", "diagnostics", "output")
+          "viscosity", "gravity", "pressure", "correction", "inflow", "outflow", "diagnostics",
+          "output")
 
 
 def run_case(name, solver, output, ranks):
@@ -85,10 +86,11 @@ def check(name, d, snaps, summary):
     finite = all(np.isfinite(d[k]).all() for k in d if k != "front_x")
     add("run ends", summary["end"], "completed", summary["end"] == "completed")
     add("no NaN or infinity", "yes" if finite else "no", "yes", finite)
-    change = d["volume"] / d["volume"][0] - 1
-    worst = int(np.argmax(np.abs(change)))
-    add("largest volume change", f"{100 * change[worst]:+.2f}% (t = {d['time'][worst]:.3g})",
-        "< 2%", abs(change[worst]) < 0.02)
+    if not {"inflow", "outflow"} & set(summary["effects"]):  # an open channel's volume is not
+        change = d["volume"] / d["volume"][0] - 1           # the fluid's: fluid passes through
+        worst = int(np.argmax(np.abs(change)))
+        add("largest volume change", f"{100 * change[worst]:+.2f}% (t = {d['time'][worst]:.3g})",
+            "< 2%", abs(change[worst]) < 0.02)
     particles = summary.get("particles", {})
     add("particles added / removed", f"{particles.get('added', 0)} / "
         f"{particles.get('removed', 0)}", "-", True)
@@ -139,7 +141,44 @@ def check(name, d, snaps, summary):
         L0, L5 = d["angular_momentum"][0], d["angular_momentum"][-1]
         add("angular momentum at t = 5 / initial", f"{L5 / L0:.3f}", "within 10%",
             abs(L5 / L0 - 1) < 0.1)
+    elif name == "channel_poiseuille":
+        checks += channel_checks(d, snaps)
     return checks
+
+
+def parabola_amplitude(snap, lo, hi, height=1.0):
+    """a of the least-squares fit u = a y (H - y) to the fluid particles with lo < x < hi."""
+    fluid = snap["kind"] == 0
+    x, u = snap["position"][fluid], snap["velocity"][fluid, 0]
+    inside = (x[:, 0] > lo) & (x[:, 0] < hi)
+    phi = x[inside, 1] * (height - x[inside, 1])
+    return (u[inside] @ phi) / (phi @ phi), x[inside, 1], u[inside]
+
+
+def channel_checks(d, snaps, steady=0.75, spacing=0.1, speed=1.0):
+    """Plane Poiseuille flow in cases/channel_poiseuille.toml (H = 1, L = 3, inflow U = 1)."""
+    inflow = speed * (1.0 - spacing)  # its rows lie a spacing apart, from a spacing off a wall
+    late = d["time"] >= steady
+    if late.sum() < 2:
+        return [("steady window t >= 0.75 reached", "no", "yes", False)]
+    entered = np.polyfit(d["time"][late], np.cumsum(d["particles_entered"])[late], 1)[0]
+    left = np.polyfit(d["time"][late], np.cumsum(d["particles_left"])[late], 1)[0]
+    snaps = [s for s in snaps if s["time"] >= steady]
+    amplitude = np.array([parabola_amplitude(s, 1.0, 2.0)[0] for s in snaps]) / (6 * inflow)
+    carried = np.mean([parabola_amplitude(s, 2.4, 2.9)[0] / 6 for s in snaps])
+    n = d["n_fluid"]
+    return [
+        ("inflow rate (particles entering x spacing^2)", f"{entered * spacing ** 2:.4f} "
+         f"({inflow:.4f})", "within 2%", abs(entered * spacing ** 2 / inflow - 1) < 0.02),
+        ("outflow rate (particles leaving), t >= 0.75", f"{left * spacing ** 2:.4f}", "within 2%",
+         abs(left / entered - 1) < 0.02),
+        ("flux of the profile at x = 2.4-2.9 / inflow", f"{carried / inflow:.4f}", "within 2%",
+         abs(carried / inflow - 1) < 0.02),
+        ("parabola amplitude at x = 1-2 / Poiseuille's", f"{amplitude.min():.4f} - "
+         f"{amplitude.max():.4f}", "within 3%", np.abs(amplitude - 1).max() < 0.03),
+        ("fluid particles (min - max) / initial", f"{n.min() / n[0]:.3f} - {n.max() / n[0]:.3f}",
+         "bounded", n.max() < 1.1 * n[0] and n.min() > 0.9 * n[0]),
+    ]
 
 
 def figures(results, output):

@@ -44,7 +44,8 @@ BAD = [
     (GOOD + '[[boundary]]\nkind = "outflow"\npolyline = [[0.0, 0.0], [0.0, 1.0]]\n',
      "boundary[0].pressure: is required for an outflow"),
     (GOOD + '[[boundary]]\nkind = "outflow"\npolyline = [[0.0, 0.0], [0.0, 1.0]]\n'
-     'pressure = 0.0\nvelocity = [1.0, 0.0]\n', "boundary[0].velocity: is not a setting of an outflow"),
+     'pressure = 0.0\nvelocity = [1.0, 0.0]\n',
+     "boundary[0].velocity: is not a setting of an outflow"),
     (GOOD + '[[boundary]]\nkind = "inflow"\npolyline = [[0.0, 0.0], [0.0, 1.0]]\n'
      'velocity = [1.0, 0.0]\n', "boundary[0].velocity: must point into the fluid"),
 ]
