@@ -295,6 +295,13 @@ def boundary_points(boundary, walls, dx):
     return points, normals
 
 
+def body_id_starts(scene):
+    """The first permanent id of each fluid body, and the end of the last one: body b owns the
+    ids in [starts[b], starts[b + 1])."""
+    counts = [body_candidates(body, scene.particles["spacing"])[0] for body in scene.bodies]
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
 def _centroid(body):
     if body.shape == "disk":
         return np.array(body.params["center"])

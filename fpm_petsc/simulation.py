@@ -13,8 +13,8 @@ from mpi4py import MPI
 
 from . import __version__
 from .diagnostics import COLUMNS, measure
-from .geometry import (FLUID, INFLOW, OUTFLOW, WALL, _winding_inside, closed_loops,
-                       initial_particles, nearest_wall)
+from .geometry import (FLUID, INFLOW, OUTFLOW, WALL, _winding_inside, body_id_starts,
+                       closed_loops, initial_particles, nearest_wall)
 from .io import write_particles
 from .io.checkpoint import read_checkpoint, write_checkpoint
 from .io.xdmf import entries_from_files, write_index, write_single
@@ -26,6 +26,7 @@ from .stepper import STATE_FIELDS, Physics, State, Stepper
 from .wls import DegenerateStencilError, derivative_stencils
 
 
+VOLUME_COLLAPSE = 0.5  # a closed fluid measured below this fraction of its first volume stopped
 PARTICLE_COUNTS = ("particles_added", "particles_removed", "particles_entered", "particles_left")
 
 
@@ -109,6 +110,7 @@ class Simulation:
         self.physics = physics_of(scene)
         self.next_output, self.snapshot_index, self.restarted = 0.0, 0, restart is not None
         self.particle_counts = dict.fromkeys(PARTICLE_COUNTS, 0)  # in this run
+        self.initial_volume = None  # the fluid volume after the first step
         if restart is None:
             self.state, rcb = initial_state(comm, scene)
         else:
@@ -121,12 +123,14 @@ class Simulation:
                                   stopping=pressure["stopping"],
                                   relaxation=pressure["relaxation"])
         self.stepper = Stepper(comm, self.physics, self.effects, scene.walls, self.solver,
-                               management_of(scene), boundaries=scene.boundaries)
+                               management_of(scene), boundaries=scene.boundaries,
+                               body_starts=body_id_starts(scene))
         self.stepper.decomposition = rcb
         self._check_stencils()
         self._snapshots = []  # (time, file, datasets) of the snapshots written, for the index
         if restart is not None:
             self.stepper.laplacian_diagonal = meta["laplacian_diagonal"]
+            self.initial_volume = float(meta["initial_volume"])
             self.next_output, self.snapshot_index = meta["next_output"], int(meta["snapshot"])
             if comm.rank == 0:
                 self._snapshots = entries_from_files(self.output, self.snapshot_index)
@@ -147,7 +151,8 @@ class Simulation:
         meta = {"time": state.time, "step": state.step, "next_id": state.next_id,
                 "next_output": self.next_output,
                 "snapshot": self.snapshot_index,
-                "laplacian_diagonal": self.stepper.laplacian_diagonal or 0.0}
+                "laplacian_diagonal": self.stepper.laplacian_diagonal or 0.0,
+                "initial_volume": self.initial_volume or 0.0}
         return write_checkpoint(self.comm, self.output, state.arrays, meta,
                                 self.stepper.decomposition, self.scene.checkpoint["keep"])
 
@@ -281,6 +286,8 @@ class Simulation:
         return row
 
     def _check_health(self, row, info):
+        """Stop on non-finite values, an escaped particle, a solve that did not converge, or a
+        closed fluid whose volume fell below half its first value (the cloud scattered)."""
         values = [row[c] for c in COLUMNS if c != "front_x"]
         if not all(math.isfinite(float(v)) for v in values):
             bad = [c for c in COLUMNS if c != "front_x" and not math.isfinite(float(row[c]))]
@@ -290,6 +297,14 @@ class Simulation:
         if escaped:
             raise RunStopped(f"{escaped} escaped every wall at step {row['step']}, "
                              f"t = {row['time']:.6g}")
+        if self.initial_volume is None:
+            self.initial_volume = row["volume"]
+        open_flow = {"inflow", "outflow"} & set(self.effects)
+        if not open_flow and row["volume"] < VOLUME_COLLAPSE * self.initial_volume:
+            share = 100 * row["volume"] / self.initial_volume
+            raise RunStopped(f"the fluid volume fell to {share:.0f}% of its first value at step "
+                             f"{row['step']}, t = {row['time']:.6g} (the particles scattered); "
+                             f"{self._culprit()}")
         if not info.pressure_converged:
             raise RunStopped(f"the pressure solver did not converge at step {row['step']}, "
                              f"t = {row['time']:.6g} (residual {info.pressure_residual:.2e}); "

@@ -21,12 +21,13 @@ from .management import manage
 from .neighbours import Neighbours, find_neighbours
 from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
 from .pressure import PoissonSystem
-from .surface import curvature, detect, moment_normals
+from .surface import curvature, detect, facing_surface, moment_normals
 from .viscous import viscous_laplacian
 from .wls import DIRICHLET, INTERIOR, NEUMANN, derivative_stencils, poisson_rows
 
 STATE_FIELDS = ("x", "v", "p", "kind", "normal", "ids", "free_surface", "curvature")
 MIN_FLUID_NEIGHBOURS_OF_WALL = 3  # bulk fluid neighbours a wall particle needs to take part
+CONTACT = 1.2  # spacings: surfaces closer than this (ahead of a surface particle) have met
 
 
 @dataclass
@@ -117,8 +118,10 @@ class Physics:
 class Stepper:
     """One projection step at a time over the owned particles of this rank (collective)."""
 
-    def __init__(self, comm, physics, effects, walls, solver, management=None, boundaries=()):
+    def __init__(self, comm, physics, effects, walls, solver, management=None, boundaries=(),
+                 body_starts=None):
         self.comm = comm
+        self.body_starts = body_starts  # first id of each body (and the end): the first test
         self.inflows = tuple(b for b in boundaries if b.kind == "inflow")
         self.outflows = tuple(b for b in boundaries if b.kind == "outflow")
         self.inflow_layers = inflow_layers(physics.h, physics.spacing)
@@ -316,15 +319,53 @@ class Stepper:
             nbrs = local.neighbours
             near = np.bincount(nbrs.rows(), weights=was[nbrs.idx], minlength=state.n) > 0
             candidates = np.flatnonzero(fluid & (near | state["free_surface"]))
-        flags = detect(local.x, candidates, local.fluid_l, ~local.fluid_l, local.normal,
-                       ph.beta * ph.h)
         surface = np.zeros(state.n, dtype=bool)
-        surface[candidates[flags]] = True
+        ids_l = np.concatenate([state["ids"], local.halo.ghost_ids])
+        for rows, blocks in self._detection_groups(state, candidates, ids_l, local.fluid_l):
+            flags = detect(local.x, rows, blocks, ~local.fluid_l, local.normal, ph.beta * ph.h)
+            surface[rows[flags]] = True
+        surface |= self._still_apart(state, local, surface)
         normals = moment_normals(local.x, local.neighbours, local.fluid_l, ph.h, ph.alpha)
         state.arrays["free_surface"] = surface
         state.arrays["normal"] = np.where(surface[:, None], normals,
                                           np.where((state["kind"] == FLUID)[:, None], 0.0,
                                                    state["normal"]))
+
+    def _detection_groups(self, state, candidates, ids_l, fluid_l):
+        """(rows, blocking particles) of the empty-circle test: all candidates against all fluid,
+        except on a run's first step with several bodies, when each body's particles are tested
+        against their own body (and particles made since): bodies given apart are apart, however
+        close, until they touch (see _still_apart)."""
+        starts = self.body_starts
+        if state.step > 0 or starts is None or len(starts) <= 2:
+            return [(candidates, fluid_l)]
+        body_l = np.searchsorted(starts, ids_l, side="right") - 1
+        body_l[ids_l >= starts[-1]] = -1  # made after the start: any body
+        body = body_l[:state.n][candidates]
+        groups = [(candidates[body == b], fluid_l & ((body_l == b) | (body_l == -1)))
+                  for b in range(len(starts) - 1)]
+        return groups + [(candidates[body == -1], fluid_l)]
+
+    def _still_apart(self, state, local, surface):
+        """Last step's surface particles that the test circle now misses only because another
+        surface approaches: the test passes with the surface particles left out, and no surface
+        particle is nearer than CONTACT spacings ahead (along the last normal). Two drops then
+        stay apart until they touch; without this they coupled across a gap as wide as the test
+        circle (1.5 h) and kept the gas lens between them (the off-centre collision grew 3%)."""
+        ph = self.physics
+        was = state["free_surface"] & ~surface & (state["kind"] == FLUID)
+        rows = np.flatnonzero(was)
+        kept = np.zeros(state.n, dtype=bool)
+        if not self.comm.allreduce(len(rows)):
+            return kept
+        surface_l = local.halo.extend(state["free_surface"]) & local.fluid_l
+        bulk_l = local.fluid_l & ~surface_l
+        empty = detect(local.x, rows, bulk_l, ~local.fluid_l, local.normal, ph.beta * ph.h)
+        rows = rows[empty]
+        apart = ~facing_surface(local.x, rows, state["normal"][rows], surface_l,
+                                CONTACT * ph.spacing)
+        kept[rows[apart]] = True
+        return kept
 
     def _curvature(self, state, local):
         surface_l = local.halo.extend(state["free_surface"])

@@ -22,6 +22,24 @@ def detect(x_local, rows, blocks, walls, wall_normal, radius, backend="compiled"
     return k.free_surface(x_local, rows, ptr, idx, role, wall_normal, radius).astype(bool)
 
 
+def facing_surface(x_local, rows, normals, surface_local, distance):
+    """True for each particle x_local[rows] with a free-surface particle closer than `distance`
+    ahead of it: in the 60-degree cone around its outward normal (normals, one per row)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    others = np.flatnonzero(surface_local)
+    facing = np.zeros(len(rows), dtype=bool)
+    if not len(rows) or not len(others):
+        return facing
+    from scipy.spatial import cKDTree
+
+    near = cKDTree(x_local[others]).query_ball_point(x_local[rows], distance)
+    for k, (i, found) in enumerate(zip(rows, near)):
+        d = x_local[others[found]] - x_local[i]
+        length = np.linalg.norm(d, axis=1)
+        facing[k] = ((d @ normals[k] > 0.5 * length) & (length > 0)).any()
+    return facing
+
+
 def beyond_surface(points, corners, surface, normals, tolerance):
     """True for each point q_t lying beyond the tangent line of one of its triangle's
     free-surface corners, (q_t - x_tk) . n_tk > tolerance, i.e. outside the fluid (points (t, 2),
