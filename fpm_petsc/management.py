@@ -70,16 +70,14 @@ def manage(comm, state, local, settings, physics, walls):
     pairs = _choose_pairs(comm, pairs)
 
     arrays = state.arrays
-    index_of = {int(i): k for k, i in enumerate(state["ids"])}
-    removed = 0
+    local_index = {int(i): k for k, i in enumerate(ids_l)} if pairs else {}
     for low, high in pairs:
-        a_l, b_l = _local_index(ids_l, low), _local_index(ids_l, high)
-        if low in index_of and a_l >= 0 and b_l >= 0:
-            k = index_of[low]
-            arrays["x"][k] = 0.5 * (x_l[a_l] + x_l[b_l])
-            arrays["v"][k] = 0.5 * (v_l[a_l] + v_l[b_l])
-            arrays["p"][k] = 0.5 * (p_l[a_l] + p_l[b_l])
-            arrays["free_surface"][k] |= surface_l[b_l]
+        a, b = local_index.get(low, -1), local_index.get(high, -1)
+        if 0 <= a < state.n and b >= 0:  # the lower id is owned here: it becomes the midpoint
+            arrays["x"][a] = 0.5 * (x_l[a] + x_l[b])
+            arrays["v"][a] = 0.5 * (v_l[a] + v_l[b])
+            arrays["p"][a] = 0.5 * (p_l[a] + p_l[b])
+            arrays["free_surface"][a] |= surface_l[b]
     gone = np.isin(state["ids"], np.array([high for _, high in pairs], dtype=np.int64))
     removed = int(comm.allreduce(int(gone.sum())))
     keep = ~gone
@@ -97,11 +95,6 @@ def manage(comm, state, local, settings, physics, walls):
                     for name, values in arrays.items()}
     state.next_id += len(fills)
     return Changes(added=len(fills), removed=removed)
-
-
-def _local_index(ids_l, pid):
-    hit = np.flatnonzero(ids_l == pid)
-    return int(hit[0]) if len(hit) else -1
 
 
 def _fill_candidates(x_l, ids_l, fluid_l, surface_l, normal_l, n_owned, settings, dx, walls):
