@@ -21,7 +21,7 @@ from .management import manage
 from .neighbours import Neighbours, find_neighbours
 from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
 from .pressure import PoissonSystem
-from .surface import curvature, detect, facing_surface, moment_normals
+from .surface import curvature, detect, facing_particles, moment_normals
 from .viscous import viscous_laplacian
 from .wls import DIRICHLET, INTERIOR, NEUMANN, derivative_stencils, poisson_rows
 
@@ -212,6 +212,8 @@ class Stepper:
         if self.has("free_surface"):
             with self.timers("free_surface"):
                 self._free_surface(state, local)
+                if __import__("os").environ.get("FPM_ACROSS_GAS"):
+                    self._drop_across_gas(state, local)
         if self.walls or self.has("inflow") or self.has("outflow"):
             self._drop_uncovered_walls(state, local)
         if self.has("surface_tension"):
@@ -346,24 +348,30 @@ class Stepper:
                   for b in range(len(starts) - 1)]
         return groups + [(candidates[body == -1], fluid_l)]
 
+    def _drop_across_gas(self, state, local):
+        """Free-surface particles leave out of their stencils the fluid particles ahead of them
+        (in the 60-degree cone around their outward normal): those lie across the gas."""
+        nbrs = local.neighbours
+        rows = nbrs.rows()
+        d = local.x[nbrs.idx] - local.x[rows]
+        n = state["normal"][rows]
+        ahead = (np.einsum("ij,ij->i", d, n) > 0.5 * np.linalg.norm(d, axis=1)) & \
+            state["free_surface"][rows] & local.fluid_l[nbrs.idx]
+        keep = ~ahead
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(rows[keep], minlength=state.n))])
+        local.neighbours = Neighbours(ptr=ptr.astype(np.int64), idx=nbrs.idx[keep],
+                                      radius=nbrs.radius)
+
     def _still_apart(self, state, local, surface):
-        """Last step's surface particles that the test circle now misses only because another
-        surface approaches: the test passes with the surface particles left out, and no surface
-        particle is nearer than CONTACT spacings ahead (along the last normal). Two drops then
-        stay apart until they touch; without this they coupled across a gap as wide as the test
-        circle (1.5 h) and kept the gas lens between them (the off-centre collision grew 3%)."""
-        ph = self.physics
-        was = state["free_surface"] & ~surface & (state["kind"] == FLUID)
-        rows = np.flatnonzero(was)
+        """Last step's surface particles that the test circle now misses, but with no fluid
+        particle nearer than CONTACT spacings ahead of them (in the 60-degree cone around their
+        last normal): another surface approaches, and two surfaces stay apart until they touch.
+        Without this, two drops coupled across a gap as wide as the test circle (1.5 h) and kept
+        the gas lens between them (the off-centre collision grew by 3%)."""
+        rows = np.flatnonzero(state["free_surface"] & ~surface & (state["kind"] == FLUID))
         kept = np.zeros(state.n, dtype=bool)
-        if not self.comm.allreduce(len(rows)):
-            return kept
-        surface_l = local.halo.extend(state["free_surface"]) & local.fluid_l
-        bulk_l = local.fluid_l & ~surface_l
-        empty = detect(local.x, rows, bulk_l, ~local.fluid_l, local.normal, ph.beta * ph.h)
-        rows = rows[empty]
-        apart = ~facing_surface(local.x, rows, state["normal"][rows], surface_l,
-                                CONTACT * ph.spacing)
+        apart = ~facing_particles(local.x, rows, state["normal"][rows], local.fluid_l,
+                                  CONTACT * self.physics.spacing)
         kept[rows[apart]] = True
         return kept
 

@@ -4,6 +4,7 @@ Sign convention (DESIGN.md section 1): kappa > 0 where the fluid is convex (a dr
 rest p_inside - p0 = sigma kappa.
 """
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .kernels import get as kernels
 from .kernels.taylor import weight
@@ -22,16 +23,15 @@ def detect(x_local, rows, blocks, walls, wall_normal, radius, backend="compiled"
     return k.free_surface(x_local, rows, ptr, idx, role, wall_normal, radius).astype(bool)
 
 
-def facing_surface(x_local, rows, normals, surface_local, distance):
-    """True for each particle x_local[rows] with a free-surface particle closer than `distance`
-    ahead of it: in the 60-degree cone around its outward normal (normals, one per row)."""
+def facing_particles(x_local, rows, normals, others_local, distance):
+    """True for each particle x_local[rows] with one of the particles marked in others_local
+    closer than `distance` ahead of it: in the 60-degree cone around its outward normal
+    (normals, one per row)."""
     rows = np.asarray(rows, dtype=np.int64)
-    others = np.flatnonzero(surface_local)
+    others = np.flatnonzero(others_local)
     facing = np.zeros(len(rows), dtype=bool)
     if not len(rows) or not len(others):
         return facing
-    from scipy.spatial import cKDTree
-
     near = cKDTree(x_local[others]).query_ball_point(x_local[rows], distance)
     for k, (i, found) in enumerate(zip(rows, near)):
         d = x_local[others[found]] - x_local[i]

@@ -79,3 +79,39 @@ def test_moment_normals_point_out_of_the_fluid():
     outward = x[ring] / np.linalg.norm(x[ring], axis=1)[:, None]
     # Within 32 degrees on a jittered cloud; the circle fit refines them where curvature is needed.
     assert np.min(np.einsum("ij,ij->i", n[ring], outward)) > 0.85
+
+
+def _two_drops(gap):
+    """Two lattice drops of radius 0.5 side by side, `gap` apart (spacing 0.1, h 0.31)."""
+    from scenes import TEMPLATE
+    from fpm_petsc.scene import parse
+
+    body = ('shape = "disk"\ncenter = [{:.3f}, 0.0]\nradius = 0.5\n\n[[body]]\nshape = "disk"\n'
+            'center = [{:.3f}, 0.0]\nradius = 0.5').format(-0.5 - gap / 2, 0.5 + gap / 2)
+    return parse(TEMPLATE.format(name="two", end_time=0.1, fluid="surface_tension = 1.0",
+                                 layout="lattice", body=body, h=0.31, extra=""), "two.toml")
+
+
+def _surface_after(comm, scene, steps):
+    """Free-surface particles after the geometry of `steps` steps, the particles not moving."""
+    from fpm_petsc.simulation import Simulation
+
+    sim = Simulation(comm, scene, quiet=True)
+    for _ in range(steps):
+        local = sim.stepper.geometry(sim.state)[0]
+        local.halo.destroy()
+        sim.state.step += 1
+    return comm.allreduce(int(sim.state["free_surface"].sum()))
+
+
+@pytest.mark.parametrize("gap, apart", [(0.2, True), (0.1, False)])
+def test_two_surfaces_stay_apart_until_they_touch(comm, gap, apart):
+    # Each drop alone: its outline ring is its surface (32 particles at R = 0.5, spacing 0.1).
+    ring = _surface_after(comm, _two_drops(gap=3.0), steps=1) // 2
+    first = _surface_after(comm, _two_drops(gap), steps=1)  # each body against itself
+    later = _surface_after(comm, _two_drops(gap), steps=12)  # full searches at 0 and 10
+    assert first == 2 * ring
+    if apart:  # 2 spacings apart: the test circle (2.3 spacings) fits nowhere between them
+        assert later == 2 * ring
+    else:  # 1 spacing apart (< 1.2): they have met
+        assert later < 2 * ring
