@@ -212,8 +212,6 @@ class Stepper:
         if self.has("free_surface"):
             with self.timers("free_surface"):
                 self._free_surface(state, local)
-                if __import__("os").environ.get("FPM_ACROSS_GAS"):
-                    self._drop_across_gas(state, local)
         if self.walls or self.has("inflow") or self.has("outflow"):
             self._drop_uncovered_walls(state, local)
         if self.has("surface_tension"):
@@ -347,20 +345,6 @@ class Stepper:
         groups = [(candidates[body == b], fluid_l & ((body_l == b) | (body_l == -1)))
                   for b in range(len(starts) - 1)]
         return groups + [(candidates[body == -1], fluid_l)]
-
-    def _drop_across_gas(self, state, local):
-        """Free-surface particles leave out of their stencils the fluid particles ahead of them
-        (in the 60-degree cone around their outward normal): those lie across the gas."""
-        nbrs = local.neighbours
-        rows = nbrs.rows()
-        d = local.x[nbrs.idx] - local.x[rows]
-        n = state["normal"][rows]
-        ahead = (np.einsum("ij,ij->i", d, n) > 0.5 * np.linalg.norm(d, axis=1)) & \
-            state["free_surface"][rows] & local.fluid_l[nbrs.idx]
-        keep = ~ahead
-        ptr = np.concatenate([[0], np.cumsum(np.bincount(rows[keep], minlength=state.n))])
-        local.neighbours = Neighbours(ptr=ptr.astype(np.int64), idx=nbrs.idx[keep],
-                                      radius=nbrs.radius)
 
     def _still_apart(self, state, local, surface):
         """Last step's surface particles that the test circle now misses, but with no fluid
