@@ -130,7 +130,7 @@ class Simulation:
         self._snapshots = []  # (time, file, datasets) of the snapshots written, for the index
         if restart is not None:
             self.stepper.laplacian_diagonal = meta["laplacian_diagonal"]
-            self.initial_volume = float(meta["initial_volume"])
+            self.initial_volume = float(meta.get("initial_volume", 0.0)) or None
             self.next_output, self.snapshot_index = meta["next_output"], int(meta["snapshot"])
             if comm.rank == 0:
                 self._snapshots = entries_from_files(self.output, self.snapshot_index)
@@ -141,8 +141,10 @@ class Simulation:
             arrays, meta, rcb = read_checkpoint(self.comm, path, STATE_FIELDS)
         except (OSError, KeyError) as error:
             raise SceneError(path, "", f"cannot be read as a checkpoint ({error})") from None
-        state = State(arrays, time=float(meta["time"]), step=int(meta["step"]),
-                      next_id=int(meta["next_id"]))
+        # Checkpoints written before particle management have no next_id: any unused id does.
+        next_id = int(meta["next_id"]) if "next_id" in meta else self.comm.allreduce(
+            int(arrays["ids"].max()) + 1 if len(arrays["ids"]) else 0, op=MPI.MAX)
+        state = State(arrays, time=float(meta["time"]), step=int(meta["step"]), next_id=next_id)
         return state, rcb, meta
 
     def checkpoint(self, state=None):
