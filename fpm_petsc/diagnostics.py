@@ -1,7 +1,6 @@
 """The per-step rows of diagnostics.csv (SCENES.md), reduced over all ranks."""
 import numpy as np
 from mpi4py import MPI
-from scipy.spatial import Delaunay
 
 from .geometry import FLUID
 from .management import SURFACE_TOLERANCE
@@ -61,10 +60,7 @@ def _front_and_volume(comm, state, local, physics, fluid):
     front = global_max(comm, x[bulk, 0], empty=np.nan)
     area = 0.0
     if len(x_l) >= 3 and local.fluid_l.any():
-        try:
-            tri = Delaunay(x_l).simplices
-        except Exception:  # all points on a line: no area
-            tri = np.zeros((0, 3), dtype=np.int64)
+        tri = local.triangles()
         corners = x_l[tri]
         edges = np.stack([np.linalg.norm(corners[:, a] - corners[:, b], axis=1)
                           for a, b in ((0, 1), (1, 2), (2, 0))], axis=1)

@@ -20,7 +20,7 @@ new permanent ids (state.next_id onwards).
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import Delaunay, QhullError, cKDTree
+from scipy.spatial import cKDTree
 
 from .geometry import FLUID, nearest_wall
 from .kernels.taylor import weight
@@ -63,8 +63,8 @@ def manage(comm, state, local, settings, physics, walls):
     normal_l = halo.extend(state["normal"])
     v_l, p_l = halo.extend(state["v"]), halo.extend(state["p"])
 
-    fills = _fill_candidates(x_l, ids_l, fluid_l, surface_l, normal_l, state.n, settings, dx,
-                             walls)
+    fills = _fill_candidates(x_l, local.triangles(), ids_l, fluid_l, surface_l, normal_l, state.n,
+                             settings, dx, walls)
     fills = _choose_fills(comm, fills, settings.fill_gap * dx)
     pairs = _merge_candidates(x_l, ids_l, fluid_l, state.n, settings.merge_distance * dx)
     pairs = _choose_pairs(comm, pairs)
@@ -97,15 +97,12 @@ def manage(comm, state, local, settings, physics, walls):
     return Changes(added=len(fills), removed=removed)
 
 
-def _fill_candidates(x_l, ids_l, fluid_l, surface_l, normal_l, n_owned, settings, dx, walls):
+def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owned, settings, dx,
+                     walls):
     """[(point, gap, key)] of the holes this rank owns; key: the corner ids, sorted. A point
     beyond the tangent line of a free-surface corner, (q - x_s) . n_s > SURFACE_TOLERANCE dx,
     is outside the fluid (the cusps where two drops meet) and is no hole."""
-    if fluid_l.sum() < 3:
-        return []
-    try:
-        triangles = Delaunay(x_l).simplices
-    except QhullError:  # fewer than 3 points off one line: no holes
+    if fluid_l.sum() < 3 or not len(triangles):
         return []
     # Corners in id order, so every rank computes the same numbers for the same triangle.
     order = np.argsort(ids_l[triangles], axis=1)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
+from scipy.spatial import Delaunay, QhullError
 
 from .boundaries import drain_outflow, feed_inflow
 from .geometry import FLUID, INFLOW, OUTFLOW, WALL, inflow_layers, nearest_wall
@@ -493,6 +494,19 @@ class LocalView:
     neighbours: Neighbours
     active: np.ndarray
     fluid_l: np.ndarray
+    _triangles: np.ndarray = None
+
+    def triangles(self):
+        """The Delaunay triangles of the local particles (corner indices; none where all lie on
+        a line), computed once: the diagnostics and particle management share them."""
+        if self._triangles is None:
+            try:
+                self._triangles = Delaunay(self.x).simplices if len(self.x) >= 3 else None
+            except QhullError:
+                self._triangles = None
+            if self._triangles is None:
+                self._triangles = np.zeros((0, 3), dtype=np.int64)
+        return self._triangles
 
 
 def _normal_strain(grad, n):
