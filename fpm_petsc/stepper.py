@@ -452,12 +452,21 @@ class Stepper:
     def _pressure(self, state, local, ops, v_star, dt):
         """Solve Lap p = rho div v* / dt; walls and inflow: dp/dn = (rho / dt) (v* - v_b).n with
         (v* - v_b).n = dt g.n; free surface: p = p0 + sigma kappa + 2 mu n.grad(v*).n; outflow:
-        its prescribed pressure (kept in state p)."""
+        its prescribed pressure (kept in state p). In div v*, a wall carries its own velocity (at
+        rest if no-slip, the tangential velocity of the fluid beside it if free-slip) plus the
+        tangential part of the fluid's increment v* - v beside it: with the fluid's whole
+        tangential v* on no-slip walls, the channel's fluid spread by 2.4% where the flow
+        develops (the wall's velocity falling along it counted as compression); with the walls
+        at rest also for the increment, a column at rest was 14% off hydrostatic."""
         ph = self.physics
         kind = state["kind"]
         g_normal = state["normal"] @ ph.gravity if self.has("gravity") else np.zeros(state.n)
-        v_div = self._boundaries_follow_fluid(state, local, v_star, normal_part=dt * g_normal) \
-            if (kind != FLUID).any() else v_star
+        v_div = v_star
+        if (kind != FLUID).any():
+            v_div = self._boundaries_follow_fluid(state, local, state["v"], normal_part=None,
+                                                  walls=not ph.no_slip) + \
+                self._boundaries_follow_fluid(state, local, v_star - state["v"],
+                                              normal_part=dt * g_normal)
         v_div_l = local.halo.extend(v_div)
         source = ph.rho / dt * ops.div(v_div_l)
         row_kind = np.full(state.n, INTERIOR, dtype=np.int8)

@@ -60,10 +60,9 @@ def test_channel_reaches_plane_poiseuille_flow(comm, tmp_path):
         assert abs(a / expected - 1) < 0.03
         assert np.sqrt(np.mean((u - expected * y * (H - y)) ** 2)) < 0.03 * peak
     # The outflow carries what the inflow brings: the flux of the profile just before it, on
-    # average over the snapshots (2.4% more, measured: the particles of the sheared flow spread
-    # by that much; README).
+    # average over the snapshots, within 2%.
     carried = np.mean([_parabola_amplitude(s, 2.4, 2.9)[0] * H ** 3 / 6 for s in snaps])
-    assert abs(carried / inflow - 1) < 0.03
+    assert abs(carried / inflow - 1) < 0.02
 
 
 def test_inflow_and_outflow_agree_on_one_and_all_ranks(comm):
