@@ -6,7 +6,8 @@ outlines at about the spacing and the interior kept half a spacing inside them (
 section 7: clipped lattices without boundary particles blew up). Fluid particles closer than
 0.9 spacings to a wall or boundary are left out: the first fluid layer sits a spacing from it.
 Walls, inflow and outflow boundaries are polylines with the fluid on their left; their particles
-carry the outward (away from the fluid) unit normal. Candidate k of body b gets the permanent id offset_b + k, the same on any rank count.
+carry the outward (away from the fluid) unit normal. Candidate k of body b gets the permanent id
+offset_b + k, the same on any rank count.
 """
 from dataclasses import dataclass
 

@@ -306,6 +306,7 @@ class Stepper:
         local.neighbours = Neighbours(ptr=ptr.astype(np.int64), idx=local.neighbours.idx[keep],
                                       radius=local.neighbours.radius)
         local.active = active
+        local._fluid_weights = None  # of the old lists
 
     def _free_surface(self, state, local):
         """Flags and outward normals of the owned fluid particles on the free surface. Every
@@ -407,15 +408,10 @@ class Stepper:
         """Owned velocities with each wall particle (if `walls`) given the tangential part of the
         weighted mean of its fluid neighbours' v_owned, each outflow particle that whole mean,
         and walls and inflow particles `normal_part` (per particle) along their normals."""
-        ph = self.physics
         v_l = local.halo.extend(v_owned)
-        nbrs = local.neighbours
-        rows = nbrs.rows()
-        fluid_entry = local.fluid_l[nbrs.idx]
-        d = local.x[nbrs.idx] - local.x[rows]
-        w = weight((d * d).sum(axis=1) / ph.h ** 2, ph.alpha) * fluid_entry
-        total = np.bincount(rows, weights=w, minlength=state.n)
-        mean = np.stack([np.bincount(rows, weights=w * v_l[nbrs.idx, a], minlength=state.n)
+        rows, w, total = local.fluid_weights(self.physics.h, self.physics.alpha)
+        idx = local.neighbours.idx
+        mean = np.stack([np.bincount(rows, weights=w * v_l[idx, a], minlength=state.n)
                          for a in range(2)], axis=1) / np.maximum(total, 1e-300)[:, None]
         kind = state["kind"]
         n = state["normal"]
@@ -504,6 +500,19 @@ class LocalView:
     active: np.ndarray
     fluid_l: np.ndarray
     _triangles: np.ndarray = None
+    _fluid_weights: tuple = None
+
+    def fluid_weights(self, h, alpha):
+        """(row, weight, row total) of the neighbour entries, the weight w(r) for fluid
+        neighbours and 0 for the others, computed once per view (the walls' velocities for the
+        viscous term and the divergence use them up to three times a step)."""
+        if self._fluid_weights is None:
+            nbrs = self.neighbours
+            rows = nbrs.rows()
+            d = self.x[nbrs.idx] - self.x[rows]
+            w = weight((d * d).sum(axis=1) / h ** 2, alpha) * self.fluid_l[nbrs.idx]
+            self._fluid_weights = (rows, w, np.bincount(rows, weights=w, minlength=nbrs.n_rows))
+        return self._fluid_weights
 
     def triangles(self):
         """The Delaunay triangles of the local particles (corner indices; none where all lie on

@@ -29,10 +29,9 @@ DATA = next(d for d in (os.path.join(ROOT, "..", "shared", "data"),
 CASES = ("dam_break", "drop_circle", "drop_octagon", "drop_square", "collision_head_on",
          "collision_off_centre", "channel_poiseuille")
 G, A = 9.81, 0.1  # dam break: gravity, column width
-STAGES = ("management", "move", "distribute", "neighbours", "free_surface", "surface_tension",
-          "stencils",
-          "viscosity", "gravity", "pressure", "correction", "inflow", "outflow", "diagnostics",
-          "output")
+STAGES = ("inflow", "management", "move", "outflow", "distribute", "neighbours", "free_surface",
+          "surface_tension", "stencils", "viscosity", "gravity", "pressure", "correction",
+          "diagnostics", "output")
 
 
 def run_case(name, solver, output, ranks):
