@@ -42,7 +42,7 @@ def physics_of(scene):
                    h=p["smoothing_length"], spacing=p["spacing"], alpha=p["alpha"],
                    beta=p["surface_circle"], detect_every=p["detect_every"],
                    fallback_eigenvalue=p["fallback_eigenvalue"],
-                   no_slip=no_slip)
+                   no_slip=no_slip, velocity_filter=p["velocity_filter"])
 
 
 def management_of(scene):

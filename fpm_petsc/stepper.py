@@ -24,7 +24,7 @@ from .parallel import RCB, Halo, global_max, migrate, needs_rebalance
 from .pressure import PoissonSystem
 from .surface import curvature, detect, facing_particles, moment_normals
 from .viscous import viscous_laplacian
-from .wls import DIRICHLET, INTERIOR, NEUMANN, derivative_stencils, poisson_rows
+from .wls import DIRICHLET, INTERIOR, NEUMANN, derivative_stencils, fit_values, poisson_rows
 
 STATE_FIELDS = ("x", "v", "p", "kind", "normal", "ids", "free_surface", "curvature")
 MIN_FLUID_NEIGHBOURS_OF_WALL = 3  # bulk fluid neighbours a wall particle needs to take part
@@ -114,6 +114,7 @@ class Physics:
     detect_every: int
     fallback_eigenvalue: float
     no_slip: bool
+    velocity_filter: float = 0.0  # epsilon of the projection's velocity filter (0: none)
 
 
 class Stepper:
@@ -144,9 +145,10 @@ class Stepper:
         optional = ("inflow", "outflow", "free_surface", "surface_tension", "viscosity", "gravity")
         order = ["inflow", "management", "move", "outflow", "distribute", "neighbours",
                  "free_surface", "surface_tension", "stencils", "viscosity", "gravity", "pressure",
-                 "correction"]
+                 "correction", "filter"]
         return [s for s in order if (s not in optional or self.has(s))
-                and (s != "management" or self.management)]
+                and (s != "management" or self.management)
+                and (s != "filter" or self.physics.velocity_filter > 0)]
 
     # -- the step -----------------------------------------------------------------------------
 
@@ -244,10 +246,31 @@ class Stepper:
             kept = np.where(buffers[:, None], state["v"], 0.0)
             state.arrays["v"] = np.where(fluid[:, None], v_star - dt / ph.rho * grad_p, kept)
             state.arrays["p"] = p
+        if ph.velocity_filter > 0:
+            with self.timers("filter"):
+                self._filter_velocity(state, local, ops)
         info.pressure_iterations, info.pressure_residual = solve.iterations, solve.residual
         info.pressure_converged = solve.converged
         info.n_free_surface = int(self.comm.allreduce(int(state["free_surface"].sum())))
         return info
+
+    def _filter_velocity(self, state, local, ops):
+        """v_i -= epsilon (v_i - (R v)_i) on the fluid, R the second-order WLS fit through the
+        fluid neighbours alone (wls.fit_values; rows with a weak fluid neighbourhood kept).
+
+        The approximate projection I - G L^-1 D is no projector where the WLS Laplacian L is
+        not D G: on random dam-break columns one step amplified modes at close pairs and free
+        corners by up to 6.7% whatever dt (README, "stability"). The filter leaves quadratic
+        velocity fields (rigid motion, shear, Poiseuille flow) as they are and damps what the
+        fit cannot follow; filtering v* before the projection does not help (the projection
+        makes those modes)."""
+        ph = self.physics
+        fluid = state["kind"] == FLUID
+        fit = local.fluid_fit(ph.h, ph.alpha, ops.min_eig, ph.fallback_eigenvalue)
+        v = state["v"]
+        smooth = fit.values @ local.halo.extend(v)
+        filtered = fluid & fit.good
+        state.arrays["v"] = np.where(filtered[:, None], v - ph.velocity_filter * (v - smooth), v)
 
     def _move(self, state, dt):
         """x^{n+1} = x^n + dt v^n for fluid and buffer (inflow, outflow) particles; no fluid
@@ -501,6 +524,7 @@ class LocalView:
     fluid_l: np.ndarray
     _triangles: np.ndarray = None
     _fluid_weights: tuple = None
+    _fluid_fit: "FluidFit" = None
 
     def fluid_weights(self, h, alpha):
         """(row, weight, row total) of the neighbour entries, the weight w(r) for fluid
@@ -514,6 +538,35 @@ class LocalView:
             self._fluid_weights = (rows, w, np.bincount(rows, weights=w, minlength=nbrs.n_rows))
         return self._fluid_weights
 
+    def fluid_neighbours(self, rows=None):
+        """The neighbour lists with the fluid particles only (of the given rows only, a mask;
+        the others left empty)."""
+        nbrs = self.neighbours
+        keep = self.fluid_l[nbrs.idx]
+        if rows is not None:
+            keep &= rows[nbrs.rows()]
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(nbrs.rows()[keep],
+                                                          minlength=nbrs.n_rows))])
+        return Neighbours(ptr=ptr.astype(nbrs.ptr.dtype), idx=nbrs.idx[keep], radius=nbrs.radius)
+
+    def fluid_fit(self, h, alpha, stencil_quality, weak):
+        """The FluidFit of this view (computed once): rows whose fluid neighbourhood's quality
+        (the stencils' min_eig where every neighbour is fluid) is below `weak` are not good."""
+        if self._fluid_fit is None:
+            nbrs = self.neighbours
+            others = np.bincount(nbrs.rows(), weights=~self.fluid_l[nbrs.idx],
+                                 minlength=nbrs.n_rows) > 0
+            good = stencil_quality >= weak
+            if others.any():  # the quality of the fluid part of the mixed neighbourhoods
+                mixed = self.fluid_neighbours(others)
+                quality = derivative_stencils(self.x, mixed, h, alpha=alpha,
+                                              eig_floor=-1.0).min_eig
+                good[others] = quality[others] >= weak
+                nbrs = self.fluid_neighbours()
+            self._fluid_fit = FluidFit(values=fit_values(self.x, nbrs, h, alpha=alpha),
+                                       good=good)
+        return self._fluid_fit
+
     def triangles(self):
         """The Delaunay triangles of the local particles (corner indices; none where all lie on
         a line), computed once: the diagnostics and particle management share them."""
@@ -525,6 +578,16 @@ class LocalView:
             if self._triangles is None:
                 self._triangles = np.zeros((0, 3), dtype=np.int64)
         return self._triangles
+
+
+@dataclass(frozen=True)
+class FluidFit:
+    """The second-order WLS fit of each owned particle's value through its fluid neighbours:
+    values (n_owned x n_local, wls.fit_values) and good (rows whose fluid neighbourhood's
+    moment matrix is not weak)."""
+
+    values: object
+    good: np.ndarray
 
 
 def _normal_strain(grad, n):

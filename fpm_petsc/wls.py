@@ -113,8 +113,8 @@ def _check_neighbourhoods(x, neighbours, min_eig, eig_floor, ids, dim, checked):
     raise DegenerateStencilError(reasons)
 
 
-# Kinds of Poisson rows.
-INTERIOR, NEUMANN, DIRICHLET = 0, 1, 2
+# Kinds of Poisson rows; FIT rows have no constraint row (the plain fit, for fit_values).
+INTERIOR, NEUMANN, DIRICHLET, FIT = 0, 1, 2, 3
 
 
 @dataclass
@@ -146,3 +146,14 @@ def poisson_rows(x_local, neighbours, h, row_kind, normal, alpha=DEFAULT_ALPHA,
         x_local, neighbours.ptr, neighbours.idx, n, float(h), float(alpha), normal, row_kind)
     coupling = sp.csr_matrix((coef, neighbours.idx, neighbours.ptr), shape=(n, len(x_local)))
     return PoissonRows(coupling=coupling, c_lap=c_lap, c_neu=c_neu, row_kind=row_kind, h=float(h))
+
+
+def fit_values(x_local, neighbours, h, alpha=DEFAULT_ALPHA, backend="compiled"):
+    """The operator R (n_owned x n_local) of the centre value of the weighted second-order fit
+    through the neighbours alone, f_i ~ (R f)_i = sum_j r_ij f_j (f_i itself left out; exact
+    for quadratic fields where the neighbourhood is not degenerate)."""
+    n = neighbours.n_rows
+    dim = np.asarray(x_local).shape[1]
+    rows = poisson_rows(x_local, neighbours, h, np.full(n, FIT, dtype=np.int8),
+                        np.zeros((n, dim)), alpha=alpha, backend=backend)
+    return rows.coupling

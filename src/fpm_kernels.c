@@ -392,7 +392,8 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
         }
         /* Laplacian row: the second-derivative unknowns on the diagonal of the Hessian. */
         double lap[FPM_MAX_UNKNOWNS] = {0};
-        if (dim == 2) { lap[3] = 1.0; lap[5] = 1.0; }
+        if (row_kind[i] == 3) { /* a plain fit: no constraint row */ }
+        else if (dim == 2) { lap[3] = 1.0; lap[5] = 1.0; }
         else { lap[4] = 1.0; lap[7] = 1.0; lap[9] = 1.0; }
         double neu[FPM_MAX_UNKNOWNS] = {0};
         if (row_kind[i] == 1)

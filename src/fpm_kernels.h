@@ -51,7 +51,9 @@ void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx
  * (scaled by h), rows: the neighbours' Taylor rows (weights w_j), the Laplacian row
  * p_xx + p_yy = h^2 f (weight 1) and, where row_kind == 1, the Neumann row n . grad p = h g
  * (weight 1). The fitted centre value is p_i = sum_k coef[k] p_j + c_lap[i] h^2 f_i
- * + c_neu[i] h g_i. Rows with row_kind == 2 (Dirichlet) are skipped (left as zero). */
+ * + c_neu[i] h g_i. Rows with row_kind == 2 (Dirichlet) are skipped (left as zero); rows with
+ * row_kind == 3 have no constraint row: coef is then the plain quadratic fit's centre value
+ * from the neighbours alone (c_lap = c_neu = 0). */
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                     const int64_t *idx, double h, double alpha, const double *normal,
                     const int8_t *row_kind, double *coef, double *c_lap, double *c_neu);

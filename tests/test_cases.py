@@ -62,6 +62,10 @@ def test_absent_effects_cost_no_stage(comm, tmp_path):
     assert {"surface_tension", "viscosity", "gravity"} <= set(full["stages"])
     assert full["effects"] == ["gravity", "viscosity", "surface_tension", "free_surface"]
     assert plain["end"] == full["end"] == "completed"
+    assert "filter" in plain["stages"]  # numerical, on by default; velocity_filter = 0 drops it
+    unfiltered = _stages(comm, drop_text(fluid="", **small).replace(
+        'layout = "lattice"', 'layout = "lattice"\nvelocity_filter = 0.0'), out)
+    assert "filter" not in unfiltered["stages"] and unfiltered["end"] == "completed"
 
 
 ROTATING = drop_text(end_time=1.0, body=DISK + "\nangular_velocity = 1.0")

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from fpm_petsc.kernels import compiled, reference
-from fpm_petsc.wls import DIRICHLET, INTERIOR, NEUMANN
+from fpm_petsc.wls import DIRICHLET, FIT, INTERIOR, NEUMANN
 
 from clouds import random_points
 
@@ -64,11 +64,13 @@ def test_compiled_poisson_rows_match_reference():
     x = _cloud(2)
     h = 0.12
     ptr, idx = compiled.neighbours(x, len(x), h)
-    kind = np.array([INTERIOR, NEUMANN, DIRICHLET], np.int8)[np.arange(len(x)) % 3]
+    kind = np.array([INTERIOR, NEUMANN, DIRICHLET, FIT], np.int8)[np.arange(len(x)) % 4]
     angle = np.arange(len(x)) * 0.7
     normal = np.stack([np.cos(angle), np.sin(angle)], axis=1)
     c = compiled.wls_poisson(x, ptr, idx, len(x), h, 6.0, normal, kind)
     r = reference.wls_poisson(x, ptr, idx, len(x), h, 6.0, normal, kind)
-    for got, want in zip(c, r):
-        np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * max(1.0, np.abs(want).max()))
+    for got, want in zip(c, r):  # the plain fits (no constraint row) at the cloud's edge
+        # have condition numbers near 1e6: Cholesky and eigen-decomposition differ by 1e-9
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-8 * max(1.0, np.abs(want).max()))
     assert np.all(c[0][np.repeat(kind, np.diff(ptr)) == DIRICHLET] == 0)
+    assert np.all(c[1][kind == FIT] == 0) and np.all(c[2][kind == FIT] == 0)

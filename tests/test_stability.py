@@ -16,13 +16,18 @@ from fpm_petsc.stepper import StepInfo
 CASES = os.path.join(os.path.dirname(__file__), "..", "cases")
 
 
-def _column(layout):
-    """The dam-break column at 0.01 spacing (200 fluid particles)."""
+def _column(layout="random", seed=7, filter=None):
+    """The dam-break column at 0.01 spacing (200 fluid particles; the case's random layout by
+    default), with the velocity filter of the case or the one given."""
     with open(os.path.join(CASES, "dam_break.toml")) as f:
         text = f.read()
-    return parse(text.replace("spacing = 0.0042", "spacing = 0.01").replace(
+    scene = parse(text.replace("spacing = 0.0042", "spacing = 0.01").replace(
         "smoothing_length = 0.0126", "smoothing_length = 0.03").replace(
-        'layout = "random"', f'layout = "{layout}"'), "column.toml")
+        'layout = "random"', f'layout = "{layout}"').replace("seed = 7", f"seed = {seed}"),
+        "column.toml")
+    if filter is not None:
+        scene = dataclasses.replace(scene, particles=dict(scene.particles, velocity_filter=filter))
+    return scene
 
 
 def step_matrix(scene):
@@ -50,10 +55,24 @@ def step_matrix(scene):
     return np.stack([advance(e) - base for e in np.eye(2 * n)], axis=1)
 
 
+def _radius(scene):
+    return np.abs(np.linalg.eigvals(step_matrix(scene))).max()
+
+
 @pytest.mark.serial  # a serial computation (2n solves); once per make test is enough
 @pytest.mark.parametrize("scene", [lambda: load(os.path.join(CASES, "drop_square.toml")),
-                                   lambda: _column("lattice")],
-                         ids=["square_drop", "lattice_column"])
+                                   lambda: _column(), lambda: _column(seed=3),
+                                   lambda: _column(seed=4), lambda: _column("lattice")],
+                         ids=["square_drop", "dam_break_column", "column_seed_3",
+                              "column_seed_4", "lattice_column"])
 def test_one_step_amplifies_no_mode(scene):
-    radius = np.abs(np.linalg.eigvals(step_matrix(scene()))).max()
-    assert radius <= 1.0 + 1e-9
+    # seeds 3 and 4 were the worst of 25 without the filter
+    assert _radius(scene()) <= 1.0 + 1e-9
+
+
+@pytest.mark.serial
+def test_the_velocity_filter_is_what_keeps_the_random_column_stable():
+    """Without the filter the approximate projection amplifies a mode of the random column
+    (seed 4) by 6.7% a step, with 0.02 still by 3.4%: the test above would fail."""
+    assert _radius(_column(seed=4, filter=0.0)) > 1.05
+    assert _radius(_column(seed=4, filter=0.02)) > 1.02

@@ -5,7 +5,7 @@ import pytest
 from fpm_petsc.manufactured import distributed_cloud
 from fpm_petsc.neighbours import find_neighbours
 from fpm_petsc.parallel import RCB, Halo, global_max
-from fpm_petsc.wls import DegenerateStencilError, derivative_stencils
+from fpm_petsc.wls import DegenerateStencilError, derivative_stencils, fit_values
 
 from clouds import distributed_random_cloud
 
@@ -47,6 +47,8 @@ def test_operators_reproduce_quadratics(comm, layout):
         "laplacian of the second derivatives": np.abs(full.lap(q) - 5.6),
         "divergence": np.abs(ops.div(np.stack([q, 2 * q], axis=1))
                              - _quadratic_gradient(x) @ np.array([1.0, 2.0])),
+        "fitted value": np.abs(fit_values(x_local, find_neighbours(x_local, len(x), h), h) @ q
+                               - q[:len(x)]),
     }
     for name, error in errors.items():
         assert global_max(comm, error, empty=0.0) < 1e-10, name

@@ -92,15 +92,16 @@ def operator_pattern(ptr, idx, n_rows):
 
 def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind):
     """(coef, c_lap, c_neu): the fitted centre value p_i = sum coef p_j + c_lap h^2 f + c_neu h g
-    from the neighbours' Taylor rows and the Laplacian (and, on kind 1, Neumann) constraint rows."""
+    from the neighbours' Taylor rows and the Laplacian (and, on kind 1, Neumann) constraint rows
+    (none on kind 3: the plain fit; nothing on kind 2)."""
     points = np.asarray(points, dtype=np.float64)
     dim = points.shape[1]
     nu = 6 if dim == 2 else 10
     coef = np.zeros(len(idx))
     c_lap = np.zeros(n_rows)
     c_neu = np.zeros(n_rows)
-    lap = np.zeros(nu)
-    lap[[3, 5] if dim == 2 else [4, 7, 9]] = 1.0
+    lap_row = np.zeros(nu)
+    lap_row[[3, 5] if dim == 2 else [4, 7, 9]] = 1.0
     normal = np.asarray(normal, dtype=np.float64).reshape(n_rows, dim)
     for i in range(n_rows):
         if row_kind[i] == 2:
@@ -108,6 +109,7 @@ def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind):
         rows = slice(ptr[i], ptr[i + 1])
         d, w = _offsets(points, i, idx[rows], h, alpha)
         m = np.hstack([np.ones((len(d), 1)), monomials(d)])
+        lap = np.zeros(nu) if row_kind[i] == 3 else lap_row
         neu = np.zeros(nu)
         if row_kind[i] == 1:
             neu[1:1 + dim] = normal[i]
