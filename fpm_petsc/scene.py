@@ -77,8 +77,12 @@ SECTIONS = {
         _f("max_iterations", "int", 10000, low=1),
         _f("stopping", "str", "residual", choices=("residual", "paper"),
            help="local iteration: the true residual or the paper's change test"),
-        _f("relaxation", "float", 1.0, low=0.0, low_open=True, high=1.0,
-           help="local iteration: p += omega (fit - p); the paper's is 1"),
+        _f("sweep", "str", "jacobi", choices=("jacobi", "gauss-seidel"),
+           help="local iteration: every particle from the last sweep (the paper's) or from "
+                "the newest values"),
+        _f("relaxation", "float", 1.0, low=0.0, low_open=True, high=1.99,
+           help="local iteration: p += omega (fit - p); the paper's is 1; above 1 (SOR) only "
+                "with the gauss-seidel sweep"),
         _f("petsc_options", "table", {}, help="options for the PETSc KSP (prefix fpm_pressure_)"),
     ],
     "time": [
@@ -360,6 +364,11 @@ def parse(text, path="<scene>"):
                          f"h = {particles['smoothing_length']:g} is below 2 spacings "
                          f"({2 * particles['spacing']:g}): too few neighbours for a "
                          "second-order stencil")
+    pressure = sections["pressure"]
+    if pressure["sweep"] == "jacobi" and pressure["relaxation"] > 1.0:
+        raise SceneError(path, "pressure.relaxation",
+                         f"{pressure['relaxation']:g} > 1 needs sweep = \"gauss-seidel\" (Jacobi "
+                         "sweeps diverge over-relaxed)")
     if sections["output"]["directory"] is None:
         sections["output"]["directory"] = os.path.join("out", sections["scene"]["name"])
     if sections["output"]["every"] is None:

@@ -121,7 +121,8 @@ class Simulation:
                                   max_iterations=pressure["max_iterations"],
                                   petsc_options=pressure["petsc_options"],
                                   stopping=pressure["stopping"],
-                                  relaxation=pressure["relaxation"])
+                                  relaxation=pressure["relaxation"],
+                                  sweep=pressure["sweep"])
         self.stepper = Stepper(comm, self.physics, self.effects, scene.walls, self.solver,
                                management_of(scene), boundaries=scene.boundaries,
                                body_starts=body_id_starts(scene))

@@ -23,6 +23,9 @@ import numpy as np
 
 SIZES = (100, 200, 400, 800)  # lattice sides: N = 1e4, 4e4, 1.6e5, 6.4e5
 REFERENCE_SIZES = (100, 400)  # where the NumPy reference stencils are timed too (1 rank)
+# The solvers compared: Krylov, the paper's Jacobi sweeps, over-relaxed Gauss-Seidel sweeps.
+SOLVERS = {"krylov": dict(solver="krylov"), "local": dict(solver="local"),
+           "local-sor": dict(solver="local", sweep="gauss-seidel", relaxation=1.5)}
 
 
 def _arguments():
@@ -74,9 +77,10 @@ def worker(args):
             reference.neighbours(x, len(x), h)
             reference.wls_derivatives(x, nbrs.ptr, nbrs.idx, len(x), h, 6.0, 1e-7)
             extra["stencil_reference_s"] = time.perf_counter() - start
-        for name in ("krylov", "local"):
-            solver = make_solver(name, comm, rtol=args.rtol, max_iterations=10 ** 9,
-                                 time_budget=args.local_budget)
+        for name, settings in SOLVERS.items():
+            solver = make_solver(settings["solver"], comm, rtol=args.rtol,
+                                 max_iterations=10 ** 9, time_budget=args.local_budget,
+                                 **{k: v for k, v in settings.items() if k != "solver"})
             _, prepare_s = _timed(comm, lambda: solver.prepare(case.system))
             (p, info), solve_s = _timed(
                 comm, lambda: solver.solve(case.system, np.zeros(case.system.n_owned)))
@@ -132,18 +136,23 @@ def _table(records):
 
 def _comparisons(records):
     find = {(r["solver"], r["ranks"], r["n"]): r for r in records}
-    lines = ["", "| N | ranks | Krylov faster than local (same residual) |", "| --- | --- | --- |"]
+    lines = ["", "| N | ranks | Krylov faster than local (same residual) | than local-sor |",
+             "| --- | --- | --- | --- |"]
     for (solver, ranks, n), r in sorted(find.items(), key=lambda kv: (kv[0][2], kv[0][1])):
         if solver != "krylov" or ("local", ranks, n) not in find:
             continue
-        local = find[("local", ranks, n)]
-        if local["converged"]:
-            text = f"{local['solve_s'] / r['solve_s']:.0f}x"
-        else:
-            text = (f"> {local['solve_s'] / r['solve_s']:.0f}x (local stopped at its budget with "
-                    f"residual {local['residual']:.1e}; extrapolated to the residual: at least "
-                    f"{local['estimated_s'] / r['solve_s']:.0f}x)")
-        lines.append(f"| {n} | {ranks} | {text} |")
+        texts = []
+        for name in ("local", "local-sor"):
+            local = find.get((name, ranks, n))
+            if local is None:
+                texts.append("-")
+            elif local["converged"]:
+                texts.append(f"{local['solve_s'] / r['solve_s']:.0f}x")
+            else:
+                texts.append(f"> {local['solve_s'] / r['solve_s']:.0f}x (stopped at its budget "
+                             f"with residual {local['residual']:.1e}; extrapolated to the "
+                             f"residual: at least {local['estimated_s'] / r['solve_s']:.0f}x)")
+        lines.append(f"| {n} | {ranks} | {' | '.join(texts)} |")
     lines += ["", "| N | Krylov solve 1 rank / 2 ranks | stencil build, compiled vs NumPy "
               "reference (1 rank) |", "| --- | --- | --- |"]
     for n in sorted({r["n"] for r in records}):
@@ -163,7 +172,7 @@ def _plot(records, path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 5))
-    for solver, marker in (("krylov", "o"), ("local", "s")):
+    for solver, marker in (("krylov", "o"), ("local", "s"), ("local-sor", "D")):
         for ranks, style in ((1, "-"), (2, "--")):
             rs = sorted((r for r in records if r["solver"] == solver and r["ranks"] == ranks),
                         key=lambda r: r["n"])

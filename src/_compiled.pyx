@@ -23,6 +23,8 @@ cdef extern from "fpm_kernels.h":
                          const double *normal, double radius, int8_t *flag) nogil
     void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
                               int32_t *cols) nogil
+    double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+                         const double *coef, const double *rhs, double omega, double *p) nogil
     int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const int64_t *idx, double h, double alpha, const double *normal,
                         const int8_t *row_kind, double *coef, double *c_lap, double *c_neu) nogil
@@ -198,3 +200,30 @@ def free_surface(points, rows, ptr, idx, role, normal, double radius):
                                radius, &f[0])
     _check(err)
     return flag
+
+
+def sor_sweep(indptr, indices, coef, rhs, double omega, p, bint checked=True):
+    """One Gauss-Seidel (SOR) sweep of p = C p + rhs in place over the len(rhs) rows of the CSR
+    matrix C (indptr, indices, coef: int64, int64, float64, contiguous); p (float64, in place)
+    holds the rows' values first, then the other columns'. Returns sum |change|. checked=False
+    skips the check of the column indices (for repeated sweeps of a matrix checked once)."""
+    cdef int64_t[::1] ptr = indptr
+    cdef int64_t[::1] idx = indices
+    cdef double[::1] c = coef
+    cdef double[::1] d = rhs
+    cdef double[::1] values = p
+    cdef int64_t n = d.shape[0]
+    cdef int64_t k
+    cdef double changed
+    if ptr.shape[0] != n + 1 or idx.shape[0] < ptr[n] or c.shape[0] < ptr[n] or values.shape[0] < n:
+        raise ValueError("sor_sweep: inconsistent CSR matrix, right side or values")
+    if n == 0:
+        return 0.0
+    if checked:
+        for k in range(ptr[n]):
+            if idx[k] < 0 or idx[k] >= values.shape[0]:
+                raise ValueError("sor_sweep: a column index beyond the values")
+    with nogil:
+        changed = fpm_sor_sweep(n, &ptr[0], &idx[0] if ptr[n] > 0 else NULL,
+                                &c[0] if ptr[n] > 0 else NULL, &d[0], omega, &values[0])
+    return changed

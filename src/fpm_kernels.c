@@ -498,3 +498,18 @@ int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const
     free(arcs);
     return FPM_OK;
 }
+
+/* ------------------------------------------------------- Gauss-Seidel sweep */
+
+double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, const double *coef,
+                     const double *rhs, double omega, double *p) {
+    double changed = 0.0;
+    for (int64_t i = 0; i < n_rows; ++i) {
+        double fit = rhs[i];
+        for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) fit += coef[k] * p[idx[k]];
+        const double step = omega * (fit - p[i]);
+        p[i] += step;
+        changed += fabs(step);
+    }
+    return changed;
+}

@@ -58,6 +58,13 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
                     const int64_t *idx, double h, double alpha, const double *normal,
                     const int8_t *row_kind, double *coef, double *c_lap, double *c_neu);
 
+/* One Gauss-Seidel (SOR) sweep of p = C p + d over the rows in order: each row takes the newest
+ * values, p_i += omega (sum_k coef[k] p[idx[k]] + rhs[i] - p_i) for k in ptr[i]..ptr[i+1]
+ * (p holds the rows first, then any further columns, which the sweep reads only). Returns
+ * sum_i |change of p_i|. */
+double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, const double *coef,
+                     const double *rhs, double omega, double *p);
+
 #endif
 
 /* The empty-circle free-surface test (2D): row r (particle rows[r]) is on the free surface

@@ -74,3 +74,20 @@ def test_compiled_poisson_rows_match_reference():
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-8 * max(1.0, np.abs(want).max()))
     assert np.all(c[0][np.repeat(kind, np.diff(ptr)) == DIRICHLET] == 0)
     assert np.all(c[1][kind == FIT] == 0) and np.all(c[2][kind == FIT] == 0)
+
+
+def test_compiled_gauss_seidel_sweep_matches_reference():
+    x = _cloud(2)
+    h = 0.12
+    ptr, idx = compiled.neighbours(x, 300, h)  # 300 rows, the other particles as ghosts
+    coef = np.random.default_rng(3).normal(size=len(idx)) / 30
+    rhs = np.linspace(-1.0, 1.0, 300)
+    p = np.random.default_rng(4).normal(size=len(x))
+    a, b = p.copy(), p.copy()
+    changed_a = compiled.sor_sweep(ptr, idx, coef, rhs, 1.5, a)
+    changed_b = reference.sor_sweep(ptr, idx, coef, rhs, 1.5, b)
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-13)
+    assert changed_a == pytest.approx(changed_b, rel=1e-12)
+    assert np.array_equal(a[300:], p[300:])  # the ghosts are read, never written
+    with pytest.raises(ValueError, match="column index"):
+        compiled.sor_sweep(ptr, idx, coef, rhs, 1.5, a[:301])

@@ -11,16 +11,22 @@ from fpm_petsc.pressure import make_solver
 RESOLUTIONS = {"square": (17, 25, 33), "disk": (21, 31, 41)}
 
 
+# The solvers by name: "sor" is the local iteration with over-relaxed Gauss-Seidel sweeps.
+VARIANTS = {"krylov": ("krylov", {}), "local": ("local", {}),
+            "sor": ("local", dict(sweep="gauss-seidel", relaxation=1.5))}
+
+
 def _solve(case, solver, rtol=1e-11, p0=None, **settings):
     comm = case.system.halo.comm
-    s = make_solver(solver, comm, rtol=rtol, max_iterations=200000, **settings)
+    solver, variant = VARIANTS[solver]
+    s = make_solver(solver, comm, rtol=rtol, max_iterations=200000, **variant, **settings)
     p0 = np.zeros(case.system.n_owned) if p0 is None else p0
     p, info = s.solve(case.system, p0)
     return p, info
 
 
 @pytest.mark.parametrize("shape", ["square", "disk"])
-@pytest.mark.parametrize("solver", ["krylov", "local"])
+@pytest.mark.parametrize("solver", ["krylov", "local", "sor"])
 def test_poisson_error_falls_with_second_order(comm, shape, solver):
     errors, spacings = [], []
     for n_side in RESOLUTIONS[shape]:
@@ -35,9 +41,10 @@ def test_poisson_error_falls_with_second_order(comm, shape, solver):
 
 
 @pytest.mark.parametrize("shape", ["square", "disk"])
-def test_local_iteration_and_krylov_agree(comm, shape):
+@pytest.mark.parametrize("local", ["local", "sor"])
+def test_local_iteration_and_krylov_agree(comm, shape, local):
     case = poisson_case(comm, shape, 25)
-    p_local, _ = _solve(case, "local", rtol=1e-10)
+    p_local, _ = _solve(case, local, rtol=1e-10)
     p_krylov, _ = _solve(case, "krylov", rtol=1e-10)
     # Both meet ||d - (I - C) p|| <= 1e-10 ||d||, so their difference does in the same measure;
     # pointwise it is 1e-8 (the matrix's conditioning), far below the discretisation error.
@@ -49,7 +56,7 @@ def test_local_iteration_and_krylov_agree(comm, shape):
     assert global_max(comm, np.abs(p_local - p_krylov), empty=0.0) <= 1e-3 * case.errors(p_krylov)[0]
 
 
-@pytest.mark.parametrize("solver", ["krylov", "local"])
+@pytest.mark.parametrize("solver", ["krylov", "local", "sor"])
 def test_same_pressure_per_id_on_one_and_all_ranks(comm, solver):
     rtol = 1e-13 if solver == "krylov" else 1e-12
     case = poisson_case(comm, "disk", 25)
@@ -61,7 +68,7 @@ def test_same_pressure_per_id_on_one_and_all_ranks(comm, solver):
     assert global_max(comm, np.abs(p - reference), empty=0.0) <= 1e-9
 
 
-@pytest.mark.parametrize("solver", ["krylov", "local"])
+@pytest.mark.parametrize("solver", ["krylov", "local", "sor"])
 def test_warm_start_from_the_solution_needs_no_iteration(comm, solver):
     case = poisson_case(comm, "square", 21)
     p, _ = _solve(case, solver, rtol=1e-12)
@@ -78,6 +85,28 @@ def test_paper_stopping_test_reports_the_true_residual(comm):
     # The paper's test stops long before the residual test at the same tolerance.
     _, strict = _solve(case, "local", rtol=1e-6, stopping="residual")
     assert strict.iterations > info.iterations and info.residual > 1e-6
+
+
+def test_over_relaxed_gauss_seidel_sweeps_need_far_fewer_sweeps(comm):
+    case = poisson_case(comm, "square", 33)
+    _, jacobi = _solve(case, "local", rtol=1e-8)
+    _, sor = _solve(case, "sor", rtol=1e-8)
+    assert jacobi.converged and sor.converged and sor.residual <= 1e-8
+    assert sor.iterations < jacobi.iterations / 3
+
+
+def test_paper_stopping_test_with_gauss_seidel_sweeps(comm):
+    case = poisson_case(comm, "square", 33)
+    p, info = _solve(case, "sor", rtol=1e-6, stopping="paper")
+    assert info.converged and info.change <= 1e-6
+    assert info.residual == pytest.approx(case.system.relative_residual(p), rel=1e-12)
+
+
+@pytest.mark.parametrize("sweep, relaxation", [("jacobi", 1.2), ("gauss-seidel", 2.0),
+                                               ("gauss-seidel", 0.0), ("sideways", 1.0)])
+def test_bad_sweep_settings_are_refused(comm, sweep, relaxation):
+    with pytest.raises(ValueError, match="sweep|relaxation"):
+        make_solver("local", comm, sweep=sweep, relaxation=relaxation)
 
 
 def test_local_iteration_stops_at_its_time_budget(comm):

@@ -48,6 +48,9 @@ BAD = [
      "boundary[0].velocity: is not a setting of an outflow"),
     (GOOD + '[[boundary]]\nkind = "inflow"\npolyline = [[0.0, 0.0], [0.0, 1.0]]\n'
      'velocity = [1.0, 0.0]\n', "boundary[0].velocity: must point into the fluid"),
+    (GOOD + '[pressure]\nrelaxation = 1.5\n', 'pressure.relaxation: 1.5 > 1 needs sweep = "gauss-seidel"'),
+    (GOOD + '[pressure]\nsweep = "gauss-seidel"\nrelaxation = 2.0\n', "pressure.relaxation: must be <= 1.99"),
+    (GOOD + '[pressure]\nsweep = "sor"\n', "pressure.sweep: must be one of"),
 ]
 
 

@@ -1,7 +1,8 @@
 """The hot loops: compiled kernels (src/) and their NumPy reference twins.
 
 `compiled` and `reference` offer the same functions with the same signatures:
-neighbours, neighbours_of, wls_derivatives, wls_poisson. `get(backend)` picks one.
+neighbours, neighbours_of, wls_derivatives, operator_pattern, wls_poisson, free_surface,
+sor_sweep. `get(backend)` picks one.
 """
 from . import reference
 

@@ -161,3 +161,14 @@ def _gap(arcs):
             return True
         reach = max(reach, end)
     return reach < 2 * np.pi
+
+
+def sor_sweep(indptr, indices, coef, rhs, omega, p, checked=True):
+    """One Gauss-Seidel (SOR) sweep of p = C p + rhs in place, row by row; sum |change|."""
+    changed = 0.0
+    for i in range(len(rhs)):
+        k = slice(indptr[i], indptr[i + 1])
+        step = omega * (coef[k] @ p[indices[k]] + rhs[i] - p[i])
+        p[i] += step
+        changed += abs(step)
+    return changed
