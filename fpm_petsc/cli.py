@@ -119,7 +119,12 @@ def check(comm, args):
               f"{scene.particles['spacing']:g}, h {scene.particles['smoothing_length']:g}")
         print(f"effects    {', '.join(sim.effects)}")
         print(f"stages     {', '.join(sim.stepper.stage_names())}")
-        print(f"pressure   {sim.solver_name}, rtol {scene.pressure['rtol']:g}")
+        sweeps = ""
+        if sim.solver_name == "local":
+            pressure = scene.pressure
+            sweeps = (f" ({pressure['sweep']} sweeps, relaxation {pressure['relaxation']:g}, "
+                      f"{pressure['stopping']} stopping test)")
+        print(f"pressure   {sim.solver_name}{sweeps}, rtol {scene.pressure['rtol']:g}")
         print(f"first dt   {sim.time_step():.3g} s; end time {scene.scene['end_time']:g} s")
         print(f"output     {sim.output}")
     else:

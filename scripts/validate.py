@@ -31,7 +31,7 @@ CASES = ("dam_break", "drop_circle", "drop_octagon", "drop_square", "collision_h
 G, A = 9.81, 0.1  # dam break: gravity, column width
 STAGES = ("inflow", "management", "move", "outflow", "distribute", "neighbours", "free_surface",
           "surface_tension", "stencils", "viscosity", "gravity", "pressure", "correction",
-          "diagnostics", "output")
+          "filter", "diagnostics", "output")
 
 
 def run_case(name, solver, output, ranks):
