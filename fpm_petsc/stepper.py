@@ -542,11 +542,11 @@ class LocalView:
         """The neighbour lists with the fluid particles only (of the given rows only, a mask;
         the others left empty)."""
         nbrs = self.neighbours
+        row_of = nbrs.rows()
         keep = self.fluid_l[nbrs.idx]
         if rows is not None:
-            keep &= rows[nbrs.rows()]
-        ptr = np.concatenate([[0], np.cumsum(np.bincount(nbrs.rows()[keep],
-                                                          minlength=nbrs.n_rows))])
+            keep &= rows[row_of]
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(row_of[keep], minlength=nbrs.n_rows))])
         return Neighbours(ptr=ptr.astype(nbrs.ptr.dtype), idx=nbrs.idx[keep], radius=nbrs.radius)
 
     def fluid_fit(self, h, alpha, stencil_quality, weak):
