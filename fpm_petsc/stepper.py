@@ -29,6 +29,9 @@ from .wls import DIRICHLET, INTERIOR, NEUMANN, derivative_stencils, fit_values, 
 STATE_FIELDS = ("x", "v", "p", "kind", "normal", "ids", "free_surface", "curvature")
 MIN_FLUID_NEIGHBOURS_OF_WALL = 3  # bulk fluid neighbours a wall particle needs to take part
 CONTACT = 1.2  # spacings: surfaces closer than this (ahead of a surface particle) have met
+# spacings: the centres of the free-surface test circles stay this far inside the walls' lines
+# (the gaps a random fill leaves along a wall are no free surface; README, free-surface detection)
+WALL_MARGIN = 1.0
 
 
 @dataclass
@@ -347,7 +350,8 @@ class Stepper:
         surface = np.zeros(state.n, dtype=bool)
         ids_l = np.concatenate([state["ids"], local.halo.ghost_ids])
         for rows, blocks in self._detection_groups(state, candidates, ids_l, local.fluid_l):
-            flags = detect(local.x, rows, blocks, ~local.fluid_l, local.normal, ph.beta * ph.h)
+            flags = detect(local.x, rows, blocks, ~local.fluid_l, local.normal, ph.beta * ph.h,
+                           wall_margin=WALL_MARGIN * ph.spacing)
             surface[rows[flags]] = True
         surface |= self._still_apart(state, local, surface)
         normals = moment_normals(local.x, local.neighbours, local.fluid_l, ph.h, ph.alpha)

@@ -10,17 +10,19 @@ from .kernels import get as kernels
 from .kernels.taylor import weight
 
 
-def detect(x_local, rows, blocks, walls, wall_normal, radius, backend="compiled"):
+def detect(x_local, rows, blocks, walls, wall_normal, radius, wall_margin=0.0,
+           backend="compiled"):
     """Flags (bool per row) of the particles x_local[rows] on the free surface: a circle of
     `radius` (beta h) with the particle on its rim holds no blocking (fluid) particle and has its
-    centre on the fluid side of the walls (local)."""
+    centre on the fluid side of the walls, at least wall_margin from their lines (local)."""
     rows = np.asarray(rows, dtype=np.int64)
     role = np.zeros(len(x_local), dtype=np.int8)
     role[blocks] = 1
     role[walls] = 2
     k = kernels(backend)
     ptr, idx = k.neighbours_of(x_local, x_local[rows], 2.0 * radius)
-    return k.free_surface(x_local, rows, ptr, idx, role, wall_normal, radius).astype(bool)
+    return k.free_surface(x_local, rows, ptr, idx, role, wall_normal, radius,
+                          wall_margin).astype(bool)
 
 
 def facing_particles(x_local, rows, normals, others_local, distance):

@@ -20,7 +20,8 @@ cdef extern from "fpm_kernels.h":
                             int all_second, double *const *data, double *min_eig) nogil
     int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x,
                          const int64_t *ptr, const int64_t *idx, const int8_t *role,
-                         const double *normal, double radius, int8_t *flag) nogil
+                         const double *normal, double radius, double wall_margin,
+                         int8_t *flag) nogil
     void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
                               int32_t *cols) nogil
     double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
@@ -175,9 +176,10 @@ def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, nor
     return coef, c_lap, c_neu
 
 
-def free_surface(points, rows, ptr, idx, role, normal, double radius):
+def free_surface(points, rows, ptr, idx, role, normal, double radius, double wall_margin=0.0):
     """int8 flags: 1 where the empty-circle test puts points[rows[r]] on the free surface.
-    Neighbours of row r: idx[ptr[r]:ptr[r+1]]; role per point: 1 blocks, 2 wall, 0 ignored."""
+    Neighbours of row r: idx[ptr[r]:ptr[r+1]]; role per point: 1 blocks, 2 wall, 0 ignored;
+    circle centres stay wall_margin inside the walls' tangent lines."""
     cdef double[:, ::1] x = _points(points)
     rows_a = np.ascontiguousarray(rows, dtype=np.int64)
     ptr, idx = _csr(ptr, idx, rows_a.shape[0], x.shape[0])
@@ -197,7 +199,7 @@ def free_surface(points, rows, ptr, idx, role, normal, double radius):
     cdef int err
     with nogil:
         err = fpm_free_surface(r.shape[0], &r[0], &x[0, 0], &p[0], &j[0], &ro[0], &nr[0, 0],
-                               radius, &f[0])
+                               radius, wall_margin, &f[0])
     _check(err)
     return flag
 

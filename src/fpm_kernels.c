@@ -454,7 +454,7 @@ static int arcs_leave_gap(Arc *arcs, int64_t n) {
 
 int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const int64_t *ptr,
                      const int64_t *idx, const int8_t *role, const double *normal,
-                     double radius, int8_t *flag) {
+                     double radius, double wall_margin, int8_t *flag) {
     const double two_pi = 2.0 * M_PI;
     int64_t cap = 64;
     Arc *arcs = malloc((size_t)cap * sizeof(Arc));
@@ -471,9 +471,10 @@ int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const
                 if (d >= 2.0 * radius || d <= 1e-12 * radius) continue;
                 centre = atan2(dy, dx);
                 half = acos(d / (2.0 * radius));
-            } else if (role[j] == 2) { /* a wall: circles centred beyond its tangent line */
+            } else if (role[j] == 2) { /* a wall: circles centred beyond its tangent line moved
+                                          * wall_margin into the fluid */
                 double nx = normal[2 * j], ny = normal[2 * j + 1];
-                double depth = dx * nx + dy * ny; /* distance of x_i from the wall line */
+                double depth = dx * nx + dy * ny - wall_margin; /* x_i from the moved line */
                 if (depth >= radius) continue;
                 double c = depth / radius;
                 centre = atan2(ny, nx);

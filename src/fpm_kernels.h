@@ -70,9 +70,10 @@ double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, con
 /* The empty-circle free-surface test (2D): row r (particle rows[r]) is on the free surface
  * (flag[r] = 1) when a circle of the given radius with x_i on its rim contains no particle
  * with role 1 among its listed neighbours idx[ptr[r]:ptr[r+1]] and has its centre on the fluid
- * side of the tangent lines of those with role 2 (walls, with outward unit normals), so that a
- * contact-line particle a spacing above a wall can still be found; role 0 is ignored.
+ * side of the tangent lines of those with role 2 (walls, with outward unit normals), at least
+ * wall_margin inside, so that a contact-line particle a spacing above a wall can still be
+ * found; role 0 is ignored.
  * Neighbours should be listed within 2 * radius. */
 int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const int64_t *ptr,
                      const int64_t *idx, const int8_t *role, const double *normal,
-                     double radius, int8_t *flag);
+                     double radius, double wall_margin, int8_t *flag);

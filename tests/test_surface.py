@@ -1,11 +1,16 @@
 """Free-surface detection and curvature."""
+import os
+
 import numpy as np
 import pytest
 
 from fpm_petsc.kernels import compiled, reference
 from fpm_petsc.manufactured import disk_part
 from fpm_petsc.neighbours import find_neighbours
+from fpm_petsc.stepper import WALL_MARGIN
 from fpm_petsc.surface import circle_fit, curvature, detect, moment_normals
+
+CASES = os.path.join(os.path.dirname(__file__), "..", "cases")
 
 
 def _disk(n_side=41):
@@ -29,9 +34,10 @@ def test_compiled_detection_matches_reference():
     normal = np.stack([np.cos(angle), np.sin(angle)], axis=1)
     rows = np.arange(len(x))
     ptr, idx = compiled.neighbours_of(x, x, 1.5 * 3 * dx)
-    for radius in (0.6 * 3 * dx, 0.75 * 3 * dx):
-        assert np.array_equal(compiled.free_surface(x, rows, ptr, idx, role, normal, radius),
-                              reference.free_surface(x, rows, ptr, idx, role, normal, radius))
+    for radius, margin in ((0.6 * 3 * dx, 0.0), (0.75 * 3 * dx, 0.0), (0.75 * 3 * dx, dx)):
+        assert np.array_equal(
+            compiled.free_surface(x, rows, ptr, idx, role, normal, radius, margin),
+            reference.free_surface(x, rows, ptr, idx, role, normal, radius, margin))
 
 
 def test_a_wall_hides_no_contact_line_particle():
@@ -43,11 +49,42 @@ def test_a_wall_hides_no_contact_line_particle():
     x = np.concatenate([g, floor])
     walls = np.arange(len(x)) >= len(g)
     normal = np.where(walls[:, None], [0.0, -1.0], 0.0)
-    flags = detect(x, np.arange(len(g)), ~walls, walls, normal, 0.75 * 3 * dx)
     toe = np.argmax(g[:, 0] - g[:, 1])  # the bottom-right particle
-    assert flags[toe]
     inner = (g[:, 0] > 0.5 * dx) & (g[:, 0] < 4.5 * dx) & (g[:, 1] < 3.5 * dx)
-    assert not flags[inner].any()
+    for margin in (0.0, WALL_MARGIN * dx):  # the step's circles keep a spacing off the wall
+        flags = detect(x, np.arange(len(g)), ~walls, walls, normal, 0.75 * 3 * dx, margin)
+        assert flags[toe]
+        assert not flags[inner].any()
+
+
+@pytest.mark.serial  # a serial computation (COMM_SELF)
+@pytest.mark.parametrize("seed", [3, 4])
+def test_gaps_of_a_random_fill_along_the_walls_are_no_free_surface(seed, monkeypatch):
+    """The dam-break column as the case fills it (seeds 3 and 4): the random fill leaves gaps
+    up to 3 spacings wide along the walls; with the test circles' centres allowed up to the wall
+    lines, bulk particles beside them were flagged (and held at p0)."""
+    import fpm_petsc.stepper as stepper
+    from mpi4py import MPI
+
+    from fpm_petsc.geometry import FLUID
+    from fpm_petsc.scene import parse
+    from fpm_petsc.simulation import Simulation
+
+    with open(os.path.join(CASES, "dam_break.toml")) as f:
+        scene = parse(f.read().replace("seed = 7", f"seed = {seed}"), "column.toml")
+
+    def bulk_flags():
+        sim = Simulation(MPI.COMM_SELF, scene, quiet=True)
+        state = sim.state
+        sim.stepper.geometry(state)
+        x = state["x"]
+        bulk = (state["kind"] == FLUID) & (x[:, 0] < 0.09) & (x[:, 1] < 0.15)
+        return int((bulk & state["free_surface"]).sum()), int(state["free_surface"].sum())
+
+    flagged, surface = bulk_flags()
+    assert flagged == 0 and surface > 60  # the top and the right side stay surface
+    monkeypatch.setattr(stepper, "WALL_MARGIN", 0.0)
+    assert bulk_flags()[0] >= 2
 
 
 @pytest.mark.parametrize("radius", [1.0, 2.5])

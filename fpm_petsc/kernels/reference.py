@@ -121,10 +121,10 @@ def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind):
     return coef, c_lap, c_neu
 
 
-def free_surface(points, rows, ptr, idx, role, normal, radius):
+def free_surface(points, rows, ptr, idx, role, normal, radius, wall_margin=0.0):
     """The empty-circle test, one row at a time: the directions u for which the circle centred
     at x_i + radius u contains a blocking neighbour, or has its centre beyond a wall's tangent
-    line, are arcs;
+    line moved wall_margin into the fluid, are arcs;
     x_i is on the free surface when they leave a gap."""
     points = np.asarray(points, dtype=np.float64)
     flag = np.zeros(len(rows), dtype=np.int8)
@@ -138,7 +138,7 @@ def free_surface(points, rows, ptr, idx, role, normal, radius):
                     continue
                 centre, half = np.arctan2(d[1], d[0]), np.arccos(dist / (2 * radius))
             elif role[j] == 2:
-                depth = d @ normal[j]
+                depth = d @ normal[j] - wall_margin
                 if depth >= radius:
                     continue
                 centre = np.arctan2(normal[j][1], normal[j][0])
