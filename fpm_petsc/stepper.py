@@ -454,7 +454,8 @@ class Stepper:
 
     def _exposed(self, state, local):
         """Owned wall particles on which an empty test circle fits on the fluid side (the free
-        surface meets the wall there); False everywhere without a free surface."""
+        surface meets the wall there); False everywhere without a free surface. No WALL_MARGIN
+        here: with it the dam break (seed 7) lost a particle through the floor at t = 0.094."""
         exposed = np.zeros(state.n, dtype=bool)
         if not self.has("free_surface"):
             return exposed
