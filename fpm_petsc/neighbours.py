@@ -27,6 +27,12 @@ class Neighbours:
         """The owned particle (row) of every entry of idx."""
         return np.repeat(np.arange(self.n_rows), self.counts())
 
+    def subset(self, keep):
+        """The lists with only the entries where `keep` (a mask over idx) is True."""
+        rows = self.rows()[keep]
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=self.n_rows))])
+        return Neighbours(ptr=ptr.astype(self.ptr.dtype), idx=self.idx[keep], radius=self.radius)
+
 
 def find_neighbours(x_local, n_owned, radius, backend="compiled"):
     """Neighbours within `radius` of the first n_owned of the local positions x_local (local)."""

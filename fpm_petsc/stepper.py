@@ -326,13 +326,9 @@ class Stepper:
         source (DESIGN.md section 7)."""
         covered = self._covered(state, local) & ~self._exposed(state, local)
         active = (state["kind"] == FLUID) | covered
-        keep = local.halo.extend(active)[local.neighbours.idx]
-        rows = local.neighbours.rows()[keep]
-        ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=state.n))])
-        local.neighbours = Neighbours(ptr=ptr.astype(np.int64), idx=local.neighbours.idx[keep],
-                                      radius=local.neighbours.radius)
+        local.neighbours = local.neighbours.subset(local.halo.extend(active)[local.neighbours.idx])
         local.active = active
-        local._fluid_weights = None  # of the old lists
+        local._fluid_weights = local._fluid_fit = None  # of the old lists
 
     def _free_surface(self, state, local):
         """Flags and outward normals of the owned fluid particles on the free surface. Every
@@ -547,12 +543,10 @@ class LocalView:
         """The neighbour lists with the fluid particles only (of the given rows only, a mask;
         the others left empty)."""
         nbrs = self.neighbours
-        row_of = nbrs.rows()
         keep = self.fluid_l[nbrs.idx]
         if rows is not None:
-            keep &= rows[row_of]
-        ptr = np.concatenate([[0], np.cumsum(np.bincount(row_of[keep], minlength=nbrs.n_rows))])
-        return Neighbours(ptr=ptr.astype(nbrs.ptr.dtype), idx=nbrs.idx[keep], radius=nbrs.radius)
+            keep &= rows[nbrs.rows()]
+        return nbrs.subset(keep)
 
     def fluid_fit(self, h, alpha, stencil_quality, weak):
         """The FluidFit of this view (computed once): rows whose fluid neighbourhood's quality

@@ -96,7 +96,8 @@ class LocalIteration:
                               False)
             else:
                 p += self.relaxation * step
-                changed = self.relaxation * float(np.abs(step).sum())
+                if (sweeps + 1) % CHECK_EVERY == 0 or sweeps + 1 >= self.max_iterations:
+                    changed = self.relaxation * float(np.abs(step).sum())  # read at the check
             sweeps += 1
         return p.copy(), SolveInfo(solver=self.name, iterations=sweeps, residual=residual,
                                    converged=reason == "converged", reason=reason, change=change)
