@@ -1,0 +1,54 @@
+"""The first steps of every case in cases/, recorded per permanent id: the reference that the
+refactors of the step are held to (tests/test_recorded_steps.py).
+
+    .venv/bin/python tests/steps_record.py          # rewrites tests/reference/steps/*.npz
+
+Re-record only for a change that is meant to change the physics, in a commit that says so.
+"""
+import dataclasses
+import glob
+import os
+import sys
+
+import numpy as np
+
+CASES = sorted(glob.glob(os.path.join(os.path.dirname(__file__), "..", "cases", "*.toml")))
+RECORDS = os.path.join(os.path.dirname(__file__), "reference", "steps")
+STEPS = 50
+
+
+def run_steps(comm, path, steps=STEPS):
+    """(state, dts) after `steps` steps of the case at `path`, pressure solved to 1e-12."""
+    from fpm_petsc.scene import load
+    from fpm_petsc.simulation import Simulation
+
+    scene = load(path)
+    scene = dataclasses.replace(scene, pressure=dict(scene.pressure, rtol=1e-12))
+    sim = Simulation(comm, scene, quiet=True)
+    dts = []
+    for _ in range(steps):
+        dts.append(sim.time_step())
+        sim.stepper.step(sim.state, dts[-1])
+    return sim.state, np.array(dts)
+
+
+def record_path(path):
+    return os.path.join(RECORDS, os.path.basename(path).replace(".toml", ".npz"))
+
+
+def main():
+    import fpm_petsc  # noqa: F401
+    from mpi4py import MPI
+
+    os.makedirs(RECORDS, exist_ok=True)
+    for path in CASES if len(sys.argv) < 2 else sys.argv[1:]:
+        state, dts = run_steps(MPI.COMM_SELF, path)
+        order = np.argsort(state["ids"])
+        np.savez_compressed(record_path(path), ids=state["ids"][order], x=state["x"][order],
+                            v=state["v"][order], p=state["p"][order], kind=state["kind"][order],
+                            dt=dts)
+        print(f"{os.path.basename(path)}: {len(order)} particles, t = {dts.sum():.6g}")
+
+
+if __name__ == "__main__":
+    main()
