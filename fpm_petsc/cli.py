@@ -109,13 +109,11 @@ def check(comm, args):
         sim = Simulation(comm, scene, quiet=True)
     except SceneError as error:
         return _fail(comm, str(error))
-    from .geometry import KIND_NAMES
-
-    kinds = sim.state["kind"]
-    counts = [(comm.allreduce(int((kinds == k).sum())), name) for k, name in KIND_NAMES.items()]
+    counts = sim.particle_totals()
+    dt = sim.time_step()
     if comm.rank == 0:
         print(f"scene      {scene.name} ({scene.path})")
-        print(f"particles  {', '.join(f'{n} {name}' for n, name in counts if n)}; spacing "
+        print(f"particles  {', '.join(f'{n} {name}' for name, n in counts.items() if n)}; spacing "
               f"{scene.particles['spacing']:g}, h {scene.particles['smoothing_length']:g}")
         print(f"effects    {', '.join(sim.effects)}")
         print(f"stages     {', '.join(sim.stepper.stage_names())}")
@@ -125,10 +123,8 @@ def check(comm, args):
             sweeps = (f" ({pressure['sweep']} sweeps, relaxation {pressure['relaxation']:g}, "
                       f"{pressure['stopping']} stopping test)")
         print(f"pressure   {sim.solver_name}{sweeps}, rtol {scene.pressure['rtol']:g}")
-        print(f"first dt   {sim.time_step():.3g} s; end time {scene.scene['end_time']:g} s")
+        print(f"first dt   {dt:.3g} s; end time {scene.scene['end_time']:g} s")
         print(f"output     {sim.output}")
-    else:
-        sim.time_step()
     return 0
 
 

@@ -1,10 +1,8 @@
-"""The per-step rows of diagnostics.csv (SCENES.md), reduced over all ranks."""
+"""The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks."""
 import numpy as np
-from mpi4py import MPI
 
 from .geometry import FLUID
-from .management import SURFACE_TOLERANCE
-from .surface import beyond_surface
+from .surface import SURFACE_TOLERANCE, beyond_surface
 from .parallel import global_max, global_min, global_sum
 
 COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
@@ -50,13 +48,11 @@ def _front_and_volume(comm, state, local, physics, fluid):
     as in the cusp where two drops meet). The boundary particles close the strip between a wall
     and the first fluid layer (without them a box of 0.1 x 0.2 at spacing 0.0042 measured
     0.01844, with them 0.02006)."""
-    nbrs = local.neighbours
-    fluid_neighbours = np.bincount(nbrs.rows(), weights=local.fluid_l[nbrs.idx],
-                                   minlength=state.n)
+    fluid_neighbours = local.count_neighbours(local.fluid_l)
     x = state["x"][fluid]
     bulk = fluid_neighbours[fluid] >= FRONT_NEIGHBOURS
     x_l = local.x
-    ids_l = np.concatenate([state["ids"], local.halo.ghost_ids])
+    ids_l = local.ids
     front = global_max(comm, x[bulk, 0], empty=np.nan)
     area = 0.0
     if len(x_l) >= 3 and local.fluid_l.any():
@@ -67,9 +63,9 @@ def _front_and_volume(comm, state, local, physics, fluid):
         short = (edges < VOLUME_EDGE * physics.spacing).all(axis=1)
         first = np.argmin(ids_l[tri], axis=1)
         mine = tri[np.arange(len(tri)), first] < state.n
-        surface_l = local.halo.extend(state["free_surface"])[tri] & local.fluid_l[tri]
+        surface_l = local.extend(state["free_surface"])[tri] & local.fluid_l[tri]
         gas = beyond_surface(corners.mean(axis=1), corners, surface_l,
-                             local.halo.extend(state["normal"])[tri],
+                             local.extend(state["normal"])[tri],
                              SURFACE_TOLERANCE * physics.spacing)
         keep = short & mine & local.fluid_l[tri].any(axis=1) & ~gas
         a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]

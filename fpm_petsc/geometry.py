@@ -2,8 +2,9 @@
 
 Fluid bodies are filled with a lattice of the scene's spacing (kept exactly on a box's sides),
 jittered or stratified-random inside if asked, with particles placed along curved and polygonal
-outlines at about the spacing and the interior kept half a spacing inside them (DESIGN.md
-section 7: clipped lattices without boundary particles blew up). Fluid particles closer than
+outlines at about the spacing and the interior kept half a spacing inside them
+(docs/design-notes.md, "Filling bodies and walls": clipped lattices without boundary particles
+blew up). Fluid particles closer than
 0.9 spacings to a wall or boundary are left out: the first fluid layer sits a spacing from it.
 Walls, inflow and outflow boundaries are polylines with the fluid on their left; their particles
 carry the outward (away from the fluid) unit normal. Candidate k of body b gets the permanent id

@@ -1,6 +1,6 @@
 """Scene files (TOML) -> frozen, validated settings. Every check and message lives here.
 
-The format is the public contract of SCENES.md. Each section declares its fields once (name,
+The format is the public contract of docs/scenes.md (SCENES.md's, kept working). Each section declares its fields once (name,
 type, default, bounds, description); the reader, `fpm-petsc check` and the error messages come
 from those declarations. Every error is one line: "FILE: FIELD: what is wrong".
 """
@@ -183,23 +183,6 @@ class Scene:
     @property
     def name(self):
         return self.scene["name"]
-
-    def effects(self):
-        """The effects this scene calls for (SCENES.md table), in step order."""
-        out = []
-        if any(g != 0.0 for g in self.fluid["gravity"]):
-            out.append("gravity")
-        if self.fluid["viscosity"] > 0:
-            out.append("viscosity")
-        if self.fluid["surface_tension"] > 0:
-            out.append("surface_tension")
-        out.append("free_surface")  # open fluid: refined by the run when walls enclose it
-        if self.walls:
-            out.append("walls")
-        for kind in ("inflow", "outflow"):
-            if any(b.kind == kind for b in self.boundaries):
-                out.append(kind)
-        return out
 
 
 def _convert(path, where, spec, value):

@@ -1,6 +1,6 @@
 """Free surface: detection by the empty-circle test, outward normals, curvature by circle fits.
 
-Sign convention (DESIGN.md section 1): kappa > 0 where the fluid is convex (a drop), so that at
+Sign convention (docs/method.md): kappa > 0 where the fluid is convex (a drop), so that at
 rest p_inside - p0 = sigma kappa.
 """
 import numpy as np
@@ -8,6 +8,8 @@ from scipy.spatial import cKDTree
 
 from .kernels import get as kernels
 from .kernels.taylor import weight
+
+SURFACE_TOLERANCE = 0.25  # spacings a point may lie beyond a surface particle's tangent in fluid
 
 
 def detect(x_local, rows, blocks, walls, wall_normal, radius, wall_margin=0.0,

@@ -18,8 +18,11 @@ import sys
 import numpy as np
 
 import fpm_petsc  # noqa: F401
+from fpm_petsc.effects import PARTS
 from fpm_petsc.io.results import read_diagnostics, read_snapshot, snapshot_paths
 from fpm_petsc.plotting import plot_particles
+from fpm_petsc.simulation import LOOP_STAGES
+from fpm_petsc.stepper import stage_order
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # The project's shared reference data, or the copy kept beside this script.
@@ -29,9 +32,7 @@ DATA = next(d for d in (os.path.join(ROOT, "..", "shared", "data"),
 CASES = ("dam_break", "drop_circle", "drop_octagon", "drop_square", "collision_head_on",
          "collision_off_centre", "channel_poiseuille")
 G, A = 9.81, 0.1  # dam break: gravity, column width
-STAGES = ("inflow", "management", "move", "outflow", "distribute", "neighbours", "free_surface",
-          "surface_tension", "stencils", "viscosity", "gravity", "pressure", "correction",
-          "filter", "diagnostics", "output")
+STAGES = stage_order(PARTS) + list(LOOP_STAGES)  # the stages of any step, in order
 
 
 def run_case(name, solver, output, ranks):

@@ -60,7 +60,7 @@ def test_absent_effects_cost_no_stage(comm, tmp_path):
     full = _stages(comm, drop_text(fluid=SURFACE_TENSION + "\ngravity = [0.0, -1.0]", **small),
                    out)
     assert {"surface_tension", "viscosity", "gravity"} <= set(full["stages"])
-    assert full["effects"] == ["gravity", "viscosity", "surface_tension", "free_surface"]
+    assert full["effects"] == ["free_surface", "surface_tension", "viscosity", "gravity"]
     assert plain["end"] == full["end"] == "completed"
     assert "filter" in plain["stages"]  # numerical, on by default; velocity_filter = 0 drops it
     unfiltered = _stages(comm, drop_text(fluid="", **small).replace(

@@ -33,7 +33,7 @@ def test_channel_reaches_plane_poiseuille_flow(comm, tmp_path):
     out = comm.bcast(str(tmp_path), root=0)
     summary = Simulation(comm, load(CASE), end_time=END, output=out, quiet=True).run()
     assert summary["end"] == "completed"
-    assert summary["effects"] == ["viscosity", "walls", "inflow", "outflow"]
+    assert summary["effects"] == ["inflow", "walls", "outflow", "viscosity"]
     d = read_diagnostics(out)
     steady = d["time"] >= STEADY
     # What the inflow brings: its rows, a spacing apart from a spacing off each wall, at U.

@@ -6,7 +6,7 @@ import os
 from fpm_petsc.io.checkpoint import read_checkpoint
 from fpm_petsc.scene import parse
 from fpm_petsc.simulation import Simulation
-from fpm_petsc.stepper import STATE_FIELDS
+from fpm_petsc.state import STATE_FIELDS
 
 from scenes import DISK, drop_scene, drop_text
 

@@ -13,6 +13,14 @@ HOLE_CENTRE, HOLE = np.array([0.1, 0.05]), 0.06  # takes out two neighbouring la
 CROWDED = (0.52, 0.5)  # a particle put 0.2 spacings from the lattice particle at (0.5, 0.5)
 
 
+def _manage(sim):
+    """One management pass on the positions as they are."""
+    changes = sim.stepper.part("management").apply(sim.state,
+                                                   sim.stepper.views.current(sim.state))
+    sim.stepper.views.forget()
+    return changes
+
+
 def _gather(comm, state, name):
     return np.concatenate(comm.allgather(state[name]))
 
@@ -39,7 +47,7 @@ def test_a_hole_is_filled_and_a_crowded_pair_merged(comm):
     sim = _damaged_drop(comm)
     before = comm.allreduce(sim.state.n)
     first_new = sim.state.next_id
-    changes = sim.stepper.manage(sim.state)
+    changes = _manage(sim)
     x, ids = _gather(comm, sim.state, "x"), _gather(comm, sim.state, "ids")
     assert changes.removed == 1
     assert changes.added >= 1
@@ -63,7 +71,7 @@ def test_one_and_two_ranks_make_the_same_particles(comm):
     results = []
     for c in (comm, MPI.COMM_SELF):
         sim = _damaged_drop(c)
-        sim.stepper.manage(sim.state)
+        _manage(sim)
         ids, x = _gather(c, sim.state, "ids"), _gather(c, sim.state, "x")
         order = np.argsort(ids)
         results.append((ids[order], x[order]))
@@ -77,7 +85,7 @@ def test_new_particles_get_the_linear_fit_of_their_neighbours(comm):
     pressure = lambda x: 3.0 - x[:, 0] + 4.0 * x[:, 1]
     sim = _damaged_drop(comm, velocity, pressure)
     first_new = sim.state.next_id
-    sim.stepper.manage(sim.state)
+    _manage(sim)
     new = sim.state["ids"] >= first_new
     x = sim.state["x"][new]
     error_v = np.abs(sim.state["v"][new] - velocity(x)).max(initial=0.0)
@@ -90,7 +98,7 @@ def test_new_particles_get_the_linear_fit_of_their_neighbours(comm):
 def test_an_intact_drop_is_left_alone(comm):
     sim = Simulation(comm, drop_scene(), quiet=True)
     x0 = _gather(comm, sim.state, "x")
-    changes = sim.stepper.manage(sim.state)
+    changes = _manage(sim)
     assert (changes.added, changes.removed) == (0, 0)
     assert len(_gather(comm, sim.state, "x")) == len(x0)
 
@@ -98,5 +106,5 @@ def test_an_intact_drop_is_left_alone(comm):
 def test_management_can_be_switched_off(comm, tmp_path):
     scene = drop_scene(extra="[management]\nenabled = false")
     sim = Simulation(comm, scene, output=comm.bcast(str(tmp_path)), quiet=True)
-    assert sim.stepper.management is None
+    assert sim.stepper.part("management") is None
     assert "management" not in sim.stepper.stage_names()

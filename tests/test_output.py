@@ -32,7 +32,7 @@ def test_a_run_writes_the_contracted_outputs(comm, tmp_path):
     assert len(rows) == summary["steps"] == 5
     with open(os.path.join(out, "summary.json")) as f:
         written = json.load(f)
-    assert written["effects"] == ["viscosity", "surface_tension", "free_surface"]
+    assert written["effects"] == ["free_surface", "surface_tension", "viscosity"]
     assert {"scene", "particles", "steps", "solver", "stages", "wall_seconds", "versions",
             "end"} <= set(written)
     index = ElementTree.parse(os.path.join(out, "particles.xdmf")).getroot()

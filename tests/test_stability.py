@@ -1,6 +1,6 @@
 """One full step (viscous update and projection, positions frozen) amplifies no mode: the
-spectral radius of its matrix is at most 1 (DESIGN.md section 7: the viscous operator's own
-spectrum is not the test, the step's is)."""
+spectral radius of its matrix is at most 1 (docs/design-notes.md, the drop collisions: the
+viscous operator's own spectrum is not the test, the step's is)."""
 import dataclasses
 import os
 
@@ -36,8 +36,10 @@ def step_matrix(scene):
     scene = dataclasses.replace(scene, pressure=dict(scene.pressure, rtol=1e-13))
     sim = Simulation(MPI.COMM_SELF, scene, quiet=True)
     stepper, state = sim.stepper, sim.state
-    if stepper.management:
-        stepper.manage(state)
+    management = stepper.part("management")
+    if management:
+        management.apply(state, stepper.views.current(state))
+        stepper.views.forget()
     dt = sim.time_step()
     local, ops, _ = stepper.geometry(state)
     fluid = np.flatnonzero(state["kind"] == FLUID)

@@ -7,7 +7,7 @@ import pytest
 from fpm_petsc.kernels import compiled, reference
 from fpm_petsc.manufactured import disk_part
 from fpm_petsc.neighbours import find_neighbours
-from fpm_petsc.stepper import WALL_MARGIN
+from fpm_petsc.effects.free_surface import WALL_MARGIN
 from fpm_petsc.surface import circle_fit, curvature, detect, moment_normals
 
 CASES = os.path.join(os.path.dirname(__file__), "..", "cases")
@@ -63,7 +63,7 @@ def test_gaps_of_a_random_fill_along_the_walls_are_no_free_surface(seed, monkeyp
     """The dam-break column as the case fills it (seeds 3 and 4): the random fill leaves gaps
     up to 3 spacings wide along the walls; with the test circles' centres allowed up to the wall
     lines, bulk particles beside them were flagged (and held at p0)."""
-    import fpm_petsc.stepper as stepper
+    import fpm_petsc.effects.free_surface as free_surface
     from mpi4py import MPI
 
     from fpm_petsc.geometry import FLUID
@@ -76,14 +76,14 @@ def test_gaps_of_a_random_fill_along_the_walls_are_no_free_surface(seed, monkeyp
     def bulk_flags():
         sim = Simulation(MPI.COMM_SELF, scene, quiet=True)
         state = sim.state
-        sim.stepper.geometry(state)
+        sim.stepper.geometry(state)[0].destroy()
         x = state["x"]
         bulk = (state["kind"] == FLUID) & (x[:, 0] < 0.09) & (x[:, 1] < 0.15)
         return int((bulk & state["free_surface"]).sum()), int(state["free_surface"].sum())
 
     flagged, surface = bulk_flags()
     assert flagged == 0 and surface > 60  # the top and the right side stay surface
-    monkeypatch.setattr(stepper, "WALL_MARGIN", 0.0)
+    monkeypatch.setattr(free_surface, "WALL_MARGIN", 0.0)
     assert bulk_flags()[0] >= 2
 
 
@@ -135,8 +135,7 @@ def _surface_after(comm, scene, steps):
 
     sim = Simulation(comm, scene, quiet=True)
     for _ in range(steps):
-        local = sim.stepper.geometry(sim.state)[0]
-        local.halo.destroy()
+        sim.stepper.geometry(sim.state)[0].destroy()
         sim.state.step += 1
     return comm.allreduce(int(sim.state["free_surface"].sum()))
 

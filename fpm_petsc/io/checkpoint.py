@@ -9,14 +9,42 @@ ranks the particles are redistributed.
 """
 import glob
 import os
+import time
 
 import h5py
 import numpy as np
 
-from ..parallel import RCB, migrate
+from ..parallel import RCB, barrier, global_any, migrate
 from .hdf5 import write_particles
 
 TREE = ("lo", "hi", "axis", "cut", "left", "right")
+
+
+class Checkpoints:
+    """A run's checkpoints: due every `every_steps` steps and/or `every_minutes` minutes of
+    wall time (the scene's [checkpoint] section), the newest `keep` kept."""
+
+    def __init__(self, comm, directory, settings):
+        self.comm = comm
+        self.directory = directory
+        self.settings = settings
+        self._last = time.perf_counter()
+
+    def due(self, step):
+        """True on every rank when a checkpoint is due after `step` (collective)."""
+        every_steps, minutes = self.settings["every_steps"], self.settings["every_minutes"]
+        by_steps = every_steps and step % every_steps == 0
+        by_clock = minutes and (time.perf_counter() - self._last) / 60.0 >= minutes
+        return global_any(self.comm, by_steps or by_clock)
+
+    def write(self, state, meta, decomposition):
+        """Write `state` with the run's `meta` (name -> number); returns the path
+        (collective)."""
+        meta = dict(meta, time=state.time, step=state.step, next_id=state.next_id)
+        path = write_checkpoint(self.comm, self.directory, state.arrays, meta, decomposition,
+                                self.settings["keep"])
+        self._last = time.perf_counter()
+        return path
 
 
 def checkpoint_path(directory, step):
@@ -30,7 +58,7 @@ def write_checkpoint(comm, directory, arrays, meta, decomposition, keep):
     temporary = path + ".tmp"
     if comm.rank == 0:
         os.makedirs(os.path.dirname(path), exist_ok=True)
-    comm.Barrier()
+    barrier(comm)
     n = len(arrays["ids"])
     counts = np.array(comm.allgather(n), dtype=np.int64)
     write_particles(comm, temporary, arrays, attributes=dict(meta, ranks=comm.size))
@@ -42,7 +70,7 @@ def write_checkpoint(comm, directory, arrays, meta, decomposition, keep):
         os.replace(temporary, path)
         for old in sorted(glob.glob(os.path.join(os.path.dirname(path), "step_*.h5")))[:-keep]:
             os.remove(old)
-    comm.Barrier()
+    barrier(comm)
     return path
 
 

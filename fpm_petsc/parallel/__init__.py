@@ -1,10 +1,14 @@
-"""Everything that talks MPI: spatial decomposition, migration, ghosts, reductions.
+"""Everything that talks MPI: spatial decomposition, migration, ghosts, reductions. (Parallel
+file access lives in fpm_petsc/io/.)
 
 The numerical core sees only owned + ghost arrays; it never calls MPI itself.
 """
 from .decomposition import RCB, migrate, needs_rebalance
 from .halo import Halo
-from .reductions import global_max, global_min, global_sum, owned_offset
+from .reductions import (barrier, first_text, gathered, gathered_values, global_all, global_any,
+                         global_count, global_max, global_min, global_sum, largest_per_name,
+                         owned_offset, text_of_largest)
 
-__all__ = ["RCB", "Halo", "migrate", "needs_rebalance", "global_max", "global_min",
-           "global_sum", "owned_offset"]
+__all__ = ["RCB", "Halo", "migrate", "needs_rebalance", "barrier", "first_text", "gathered",
+           "gathered_values", "global_all", "global_any", "global_count", "global_max",
+           "global_min", "global_sum", "largest_per_name", "owned_offset", "text_of_largest"]

@@ -1,36 +1,87 @@
-"""Reductions that work on a rank with no particles (each takes the value an empty rank adds)."""
+"""Reductions that work on a rank with no particles (each takes the value an empty rank adds).
+Every function here is collective over `comm`."""
 import numpy as np
 from mpi4py import MPI
 
 
 def allreduce_array(comm, values, op=MPI.SUM):
-    """Elementwise reduction of a float64 array of the same shape on every rank (collective)."""
+    """Elementwise reduction of a float64 array of the same shape on every rank."""
     values = np.array(values, dtype=np.float64)
     comm.Allreduce(MPI.IN_PLACE, values, op=op)
     return values
 
 
 def global_sum(comm, value):
-    """Sum over ranks of a scalar or array (collective)."""
+    """Sum over ranks of a scalar or array."""
     total = allreduce_array(comm, value, MPI.SUM)
     return float(total) if total.ndim == 0 else total
 
 
+def global_count(comm, count):
+    """Sum over ranks of an integer count (a number, or a boolean mask's True entries)."""
+    count = int(np.count_nonzero(count)) if np.ndim(count) else int(count)
+    return int(comm.allreduce(count, op=MPI.SUM))
+
+
 def global_max(comm, values, empty=-np.inf):
-    """Largest element over all ranks; `empty` where no rank has any (collective)."""
+    """Largest element over all ranks; `empty` where no rank has any."""
     values = np.asarray(values)
     local = values.max() if values.size else empty
     return comm.allreduce(float(local), op=MPI.MAX)
 
 
 def global_min(comm, values, empty=np.inf):
-    """Smallest element over all ranks; `empty` where no rank has any (collective)."""
+    """Smallest element over all ranks; `empty` where no rank has any."""
     values = np.asarray(values)
     local = values.min() if values.size else empty
     return comm.allreduce(float(local), op=MPI.MIN)
 
 
+def global_any(comm, flag):
+    """True on every rank when `flag` is true on some rank."""
+    return bool(comm.allreduce(bool(flag), op=MPI.LOR))
+
+
+def global_all(comm, flag):
+    """True on every rank when `flag` is true on every rank."""
+    return bool(comm.allreduce(bool(flag), op=MPI.LAND))
+
+
 def owned_offset(comm, n_owned):
-    """(first global index of this rank's owned particles, global count) (collective)."""
+    """(first global index of this rank's owned particles, global count)."""
     offset = comm.exscan(int(n_owned), op=MPI.SUM)
     return (offset or 0) if comm.rank else 0, comm.allreduce(int(n_owned), op=MPI.SUM)
+
+
+def gathered(comm, items):
+    """[(rank, item)] of the small lists `items` of all ranks, in rank order (for the few
+    candidates every rank must decide on alike)."""
+    return [(rank, item) for rank, part in enumerate(comm.allgather(list(items)))
+            for item in part]
+
+
+def gathered_values(comm, values):
+    """The 1D arrays `values` of all ranks, concatenated in rank order."""
+    return np.concatenate([np.asarray(v) for v in comm.allgather(np.asarray(values))])
+
+
+def first_text(comm, text):
+    """The first text (in rank order) that is not None, or None where every rank has None."""
+    return next((t for t in comm.allgather(text) if t), None)
+
+
+def text_of_largest(comm, value, text):
+    """The text of the rank with the largest value (the lowest such rank), on every rank."""
+    best = comm.allreduce((float(value), comm.rank), op=MPI.MAXLOC)
+    return comm.bcast(text if comm.rank == best[1] else None, root=best[1])
+
+
+def largest_per_name(comm, values):
+    """name -> largest value over the ranks, for the names of any rank (missing ones count 0)."""
+    names = sorted(set().union(*comm.allgather(set(values))))
+    return {n: comm.allreduce(float(values.get(n, 0.0)), op=MPI.MAX) for n in names}
+
+
+def barrier(comm):
+    """Wait until every rank has come here."""
+    comm.Barrier()

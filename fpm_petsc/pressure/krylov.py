@@ -8,9 +8,9 @@ chosen through the options database under the prefix `fpm_pressure_`
 defaults.
 """
 import numpy as np
-from mpi4py import MPI
 from petsc4py import PETSc
 
+from ..parallel import global_any
 from .system import SolveInfo
 
 PREFIX = "fpm_pressure_"
@@ -60,7 +60,7 @@ class KrylovSolver:
         n, n_global = system.n_owned, system.halo.n_global
         if self._matrix is not None:
             moved = self._matrix.getSizes() != ((n, n_global), (n, n_global))
-            if self.comm.allreduce(moved, op=MPI.LOR):
+            if global_any(self.comm, moved):
                 self.ksp.reset()  # particles migrated: a KSP keeps its first layout otherwise
             self._matrix.destroy()
         self._matrix = PETSc.Mat().createAIJ(

@@ -6,8 +6,9 @@ p_i <- p_i + omega (sum_j C_ij p_j + d_i - p_i), then refreshes the ghosts. Two 
   for omega = 1; it converges whenever the eigenvalues of I - C have positive real parts and
   omega <= 1 is small enough;
 - "gauss-seidel": each particle from the newest values on its rank (the ghosts' from the last
-  exchange), over-relaxed with 1 < omega < 2 (SOR): on the dam break's pressure system 192
-  sweeps with omega = 1.9 where Jacobi takes 4,861 (README, "Pressure benchmark").
+  exchange), over-relaxed with 1 < omega < 2 (SOR): 192 sweeps with omega = 1.9 on the dam
+  break's pressure system of its 20th step, serially (docs/design-notes.md, "Over-relaxation
+  of the local iteration").
 The residual d - (I - C) p of the current pressures is the Jacobi step; the Gauss-Seidel
 sweeps compute it, and both kinds gather it over the ranks, only every CHECK_EVERY sweeps (in
 the dam break on 2 ranks a Gauss-Seidel sweep took 78 us with a test every sweep, 43 us with

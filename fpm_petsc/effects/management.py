@@ -1,4 +1,5 @@
-"""Particle management: holes filled, crowded pairs merged (DESIGN.md sections 1 and 7).
+"""Particle management: holes filled, crowded pairs merged (docs/method.md, "Particle
+management"; docs/design-notes.md: without it the drop collisions blew up).
 
 The smoothing length stays as the scene gave it, so the cloud is kept at about its spacing dx:
 
@@ -22,16 +23,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import FLUID, nearest_wall
-from .kernels.taylor import weight
-from .surface import beyond_surface
-
-
-SURFACE_TOLERANCE = 0.25  # spacings a new particle may lie beyond a surface corner's tangent
+from ..geometry import FLUID, nearest_wall
+from ..kernels.taylor import weight
+from ..parallel import gathered, global_count
+from ..surface import SURFACE_TOLERANCE, beyond_surface
+from .base import Part
 
 
 @dataclass(frozen=True)
-class Management:
+class Thresholds:
     """The thresholds, in spacings, and how often (steps) the cloud is managed."""
 
     every: int
@@ -39,9 +39,44 @@ class Management:
     fill_edge: float
     merge_distance: float
 
-    def halo_width(self, spacing):
+
+class Management(Part):
+    """Every `every` steps (and before the first), before the particles move."""
+
+    name = "management"
+    physical = False
+    stages = {"before_move": "management"}
+
+    def __init__(self, comm, thresholds, physics, lines):
+        self.comm = comm
+        self.thresholds = thresholds
+        self.physics = physics
+        self.lines = lines  # walls and open boundaries: no new particle near or behind them
+
+    @classmethod
+    def from_scene(cls, scene, setup):
+        m = scene.management
+        if not m["enabled"]:
+            return None
+        thresholds = Thresholds(every=m["every"], fill_gap=m["fill_gap"],
+                                fill_edge=m["fill_edge"], merge_distance=m["merge_distance"])
+        return cls(setup.comm, thresholds, setup.physics, scene.walls + scene.boundaries)
+
+    def halo_width(self):
         """How far ghosts must reach for the triangles and gaps of an owned particle."""
-        return (self.fill_edge + self.fill_gap) * spacing
+        return (self.thresholds.fill_edge + self.thresholds.fill_gap) * self.physics.spacing
+
+    def before_move(self, state, views):
+        if state.step % self.thresholds.every:
+            return {}
+        changes = self.apply(state, views.current(state))
+        views.forget()
+        return {"particles_added": changes.added, "particles_removed": changes.removed}
+
+    def apply(self, state, view):
+        """Fill the holes and merge the crowded pairs of `state` now (collective); `view` is
+        the view of the positions as they are. Returns the Changes."""
+        return manage(self.comm, state, view, self.thresholds, self.physics, self.lines)
 
 
 @dataclass
@@ -55,13 +90,12 @@ def manage(comm, state, local, settings, physics, walls):
     the view (ghosts, neighbours) of the positions the state has now; `walls`: the walls and
     open boundaries no new particle may be near or behind. Returns the Changes."""
     dx = physics.spacing
-    halo = local.halo
     x_l = local.x
-    ids_l = np.concatenate([state["ids"], halo.ghost_ids])
+    ids_l = local.ids
     fluid_l = local.fluid_l
-    surface_l = halo.extend(state["free_surface"])
-    normal_l = halo.extend(state["normal"])
-    v_l, p_l = halo.extend(state["v"]), halo.extend(state["p"])
+    surface_l = local.extend(state["free_surface"])
+    normal_l = local.extend(state["normal"])
+    v_l, p_l = local.extend(state["v"]), local.extend(state["p"])
 
     fills = _fill_candidates(x_l, local.triangles(), ids_l, fluid_l, surface_l, normal_l, state.n,
                              settings, dx, walls)
@@ -79,8 +113,7 @@ def manage(comm, state, local, settings, physics, walls):
             arrays["p"][a] = 0.5 * (p_l[a] + p_l[b])
             arrays["free_surface"][a] |= surface_l[b]
     gone = np.isin(state["ids"], np.array([high for _, high in pairs], dtype=np.int64))
-    removed = int(comm.allreduce(int(gone.sum())))
-    keep = ~gone
+    removed = global_count(comm, gone)
 
     mine = [f for f in fills if f[3] == comm.rank]
     new_x = np.array([f[0] for f in mine], dtype=np.float64).reshape(-1, 2)
@@ -91,8 +124,8 @@ def manage(comm, state, local, settings, physics, walls):
              "kind": np.full(n_new, FLUID, dtype=arrays["kind"].dtype),
              "normal": np.zeros((n_new, 2)), "free_surface": np.zeros(n_new, dtype=bool),
              "curvature": np.zeros(n_new)}
-    state.arrays = {name: np.concatenate([values[keep], extra[name]])
-                    for name, values in arrays.items()}
+    state.keep(~gone)
+    state.append(extra)
     state.next_id += len(fills)
     return Changes(added=len(fills), removed=removed)
 
@@ -150,11 +183,10 @@ def _circumcentres(c):
 def _choose_fills(comm, candidates, separation):
     """The same choice on every rank: [(point, gap, key, rank, order)], the largest gaps first
     (ties by key), none within `separation` of one chosen before."""
-    gathered = [(gap, key, point, rank) for rank, part in enumerate(comm.allgather(candidates))
-                for point, gap, key in part]
-    gathered.sort(key=lambda c: (-round(c[0], 12), c[1]))
+    every = [(gap, key, point, rank) for rank, (point, gap, key) in gathered(comm, candidates)]
+    every.sort(key=lambda c: (-round(c[0], 12), c[1]))
     chosen = []
-    for gap, key, point, rank in gathered:
+    for gap, key, point, rank in every:
         if all(np.hypot(*(point - other[0])) >= separation for other in chosen):
             chosen.append((point, gap, key, rank, len(chosen)))
     return chosen
@@ -179,9 +211,8 @@ def _merge_candidates(x_l, ids_l, fluid_l, n_owned, distance):
 
 def _choose_pairs(comm, candidates):
     """[(low id, high id)]: the closest pairs first (ties by ids), each particle in one pair."""
-    gathered = sorted(c for part in comm.allgather(candidates) for c in part)
     used, chosen = set(), []
-    for _, low, high in gathered:
+    for _, low, high in sorted(c for _, c in gathered(comm, candidates)):
         if low not in used and high not in used:
             used.update((low, high))
             chosen.append((low, high))

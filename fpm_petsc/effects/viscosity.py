@@ -1,9 +1,11 @@
-"""The viscous term nu Lap v: the WLS Laplacian in the bulk and, on free-surface particles, the
-paper's joint fit of u and v with the zero-tangential-stress row (Tiwari & Kuhnert section 4.2).
+"""Viscosity: v* += dt nu Lap v on the fluid (Tiwari & Kuhnert eq. 7), with the WLS Laplacian in
+the bulk and, on free-surface particles, the paper's joint fit of u and v with the
+zero-tangential-stress row (section 4.2); the viscous normal stress 2 mu n . grad(v*) . n in the
+free surface's Dirichlet pressure; and the time-step limit dt <= factor / (nu max |L_ii|).
 
-On the free surface the one-sided WLS Laplacian is anti-diffusive (DESIGN.md section 7: it broke
-the square drop); fitting u and v together with t . (grad v + grad v^T) . n = 0 appended keeps
-every step's matrix free of growing modes and leaves rigid rotation stress-free.
+On the free surface the one-sided WLS Laplacian is anti-diffusive (docs/design-notes.md: it
+broke the square drop); fitting u and v together with t . (grad v + grad v^T) . n = 0 appended
+keeps every step's matrix free of growing modes and leaves rigid rotation stress-free.
 
 The joint normal matrix is A = diag(M, M) + s s^T (M the moment matrix of the row, s the stress
 row), so A^{-1} follows from M^{-1} by Sherman-Morrison, for all surface rows at once.
@@ -11,9 +13,72 @@ row), so A^{-1} follows from M^{-1} by Sherman-Morrison, for all surface rows at
 import numpy as np
 import scipy.sparse as sp
 
-from .kernels.taylor import monomials, weight
+from ..geometry import FLUID
+from ..kernels.taylor import monomials, weight
+from ..parallel import global_max
+from .base import Part
 
 _LAP = np.array([0.0, 0.0, 1.0, 0.0, 1.0])  # xx + yy among the 5 scaled unknowns (2D)
+
+
+class Viscosity(Part):
+    name = "viscosity"
+    stages = {"accelerate": "viscosity"}
+
+    def __init__(self, comm, mu, viscous_factor, physics):
+        self.comm = comm
+        self.mu = mu
+        self.viscous_factor = viscous_factor
+        self.physics = physics
+        self.laplacian_diagonal = None  # largest |L_ii| over the fluid of the last stencils
+
+    @classmethod
+    def from_scene(cls, scene, setup):
+        mu = scene.fluid["viscosity"]
+        return cls(setup.comm, mu, scene.time["viscous_factor"], setup.physics) if mu > 0 else None
+
+    def on_stencils(self, state, view, ops):
+        fluid = view.active & (state["kind"] == FLUID)
+        self.laplacian_diagonal = global_max(self.comm, np.abs(ops.laplacian.diagonal()[fluid]),
+                                             empty=0.0)
+
+    def time_step_limits(self, state):
+        if not self.laplacian_diagonal:
+            return {}
+        return {"viscous": self.viscous_factor * self.physics.rho
+                / (self.mu * self.laplacian_diagonal)}
+
+    def accelerate(self, flow):
+        """v* += dt (mu / rho) Lap v, the joint surface fit on the free surface (robust
+        fallback rows, whose Laplacian is dropped, excluded)."""
+        ph, state, ops = self.physics, flow.state, flow.ops
+        v_l = flow.viscous_velocity_l()
+        surface = state["free_surface"] & (ops.min_eig >= ph.fallback_eigenvalue)
+        rows = np.flatnonzero(surface)
+        lap = viscous_laplacian(ops.laplacian, flow.view.x, flow.view.neighbours, rows,
+                                state["normal"][rows], ph.h, ph.alpha, v_l)
+        flow.v_star[flow.fluid] += flow.dt * self.mu / ph.rho * lap[flow.fluid]
+
+    def pressure_conditions(self, flow, conditions):
+        """p += 2 mu n . grad(v*) . n on the free surface (the viscous normal stress)."""
+        surface = flow.state["free_surface"]
+        if surface.any():
+            n = flow.state["normal"][surface]
+            v_div_l = flow.divergence_velocity_l()
+            grad = [g[surface] @ v_div_l for g in flow.ops.gradient]  # d v / d x_a
+            conditions.dirichlet[surface] += 2 * self.mu * normal_strain(grad, n)
+
+    def checkpoint_meta(self):
+        return {"laplacian_diagonal": self.laplacian_diagonal or 0.0}
+
+    def restore(self, meta):
+        self.laplacian_diagonal = float(meta.get("laplacian_diagonal", 0.0)) or None
+
+
+def normal_strain(grad, n):
+    """n . (grad v) . n for grad[a][i] = d v / d x_a at particle i."""
+    # (grad v)_{ba} = d v_b / d x_a; n_b (d v_b / d x_a) n_a
+    return sum(n[:, a] * (grad[a] * n).sum(axis=1) for a in range(len(grad)))
 
 
 def surface_laplacians(laplacian, x_local, neighbours, rows, normals, h, alpha):

@@ -1,0 +1,102 @@
+"""The free surface: which fluid particles lie on it (the empty-circle test), their outward
+normals, and their Dirichlet rows p = p0 (+ sigma kappa + the viscous normal stress, added by
+those parts) in the pressure equation (Tiwari & Kuhnert section 3; docs/method.md, "Free
+surface").
+
+Only fluid particles block the test circle (radius beta h), and its centre must lie at least
+WALL_MARGIN spacings on the fluid side of every wall's line. Every `detect_every` steps (and the
+first) all fluid particles are tested, in between only those on or next to the last step's
+surface. Surfaces stay apart until they touch: a particle that was on the surface keeps its
+flag while no fluid particle lies within CONTACT spacings ahead of it, and on a run's first
+step each body is tested against its own particles.
+"""
+import numpy as np
+
+from ..geometry import FLUID
+from ..parallel import global_count
+from ..surface import detect, facing_particles, moment_normals
+from ..wls import DIRICHLET
+from .base import Part
+
+CONTACT = 1.2  # spacings: surfaces closer than this (ahead of a surface particle) have met
+# spacings: the centres of the test circles stay this far inside the walls' lines (the gaps a
+# random fill leaves along a wall are no free surface; docs/design-notes.md, free surface)
+WALL_MARGIN = 1.0
+
+
+class FreeSurface(Part):
+    name = "free_surface"
+    stages = {"shape": "free_surface"}
+
+    def __init__(self, comm, physics, beta, detect_every, body_starts):
+        self.comm = comm
+        self.physics = physics
+        self.beta = beta
+        self.detect_every = detect_every
+        self.body_starts = body_starts  # first id of each body (and the end): the first test
+
+    @classmethod
+    def from_scene(cls, scene, setup):
+        """Wherever some fluid is not enclosed by walls and boundaries."""
+        if setup.enclosed:
+            return None
+        p = scene.particles
+        return cls(setup.comm, setup.physics, p["surface_circle"], p["detect_every"],
+                   setup.body_starts)
+
+    def halo_width(self):
+        return 2 * self.beta * self.physics.h  # the test looks this far
+
+    def shape(self, state, view):
+        """Flags and outward normals of the owned fluid particles on the free surface."""
+        ph = self.physics
+        fluid = state["kind"] == FLUID
+        if state.step % self.detect_every == 0:
+            candidates = np.flatnonzero(fluid)
+        else:
+            near = view.count_neighbours(view.extend(state["free_surface"])) > 0
+            candidates = np.flatnonzero(fluid & (near | state["free_surface"]))
+        surface = np.zeros(state.n, dtype=bool)
+        for rows, blocks in self._detection_groups(state, candidates, view):
+            flags = detect(view.x, rows, blocks, ~view.fluid_l, view.normal, self.beta * ph.h,
+                           wall_margin=WALL_MARGIN * ph.spacing)
+            surface[rows[flags]] = True
+        surface |= self._still_apart(state, view, surface)
+        normals = moment_normals(view.x, view.neighbours, view.fluid_l, ph.h, ph.alpha)
+        state.arrays["free_surface"] = surface
+        state.arrays["normal"] = np.where(surface[:, None], normals,
+                                          np.where(fluid[:, None], 0.0, state["normal"]))
+
+    def _detection_groups(self, state, candidates, view):
+        """(rows, blocking particles) of the empty-circle test: all candidates against all fluid,
+        except on a run's first step with several bodies, when each body's particles are tested
+        against their own body (and particles made since): bodies given apart are apart, however
+        close, until they touch (see _still_apart)."""
+        starts = self.body_starts
+        if state.step > 0 or starts is None or len(starts) <= 2:
+            return [(candidates, view.fluid_l)]
+        body_l = np.searchsorted(starts, view.ids, side="right") - 1
+        body_l[view.ids >= starts[-1]] = -1  # made after the start: any body
+        body = body_l[:state.n][candidates]
+        groups = [(candidates[body == b], view.fluid_l & ((body_l == b) | (body_l == -1)))
+                  for b in range(len(starts) - 1)]
+        return groups + [(candidates[body == -1], view.fluid_l)]
+
+    def _still_apart(self, state, view, surface):
+        """Last step's surface particles that the test circle now misses, but with no fluid
+        particle nearer than CONTACT spacings ahead of them (in the 60-degree cone around their
+        last normal): another surface approaches, and two surfaces stay apart until they touch.
+        Without this, two drops coupled across a gap as wide as the test circle (1.5 h) and kept
+        the gas lens between them (the off-centre collision grew by 3%)."""
+        rows = np.flatnonzero(state["free_surface"] & ~surface & (state["kind"] == FLUID))
+        kept = np.zeros(state.n, dtype=bool)
+        apart = ~facing_particles(view.x, rows, state["normal"][rows], view.fluid_l,
+                                  CONTACT * self.physics.spacing)
+        kept[rows[apart]] = True
+        return kept
+
+    def pressure_conditions(self, flow, conditions):
+        conditions.row_kind[flow.state["free_surface"]] = DIRICHLET
+
+    def report(self, state, info):
+        info.n_free_surface = global_count(self.comm, state["free_surface"])

@@ -1,0 +1,123 @@
+"""Solid walls: polylines of boundary particles at rest, with the fluid on their left.
+
+- No fluid particle ends a move closer than a quarter spacing to a wall or behind it: it is
+  pushed back along the wall's normal and loses its velocity into the wall.
+- A wall particle takes part in a step only where at least MIN_FLUID_NEIGHBOURS of its
+  neighbours are bulk (not free-surface) fluid and no empty test circle fits on it on the fluid
+  side (the free surface meets the wall there); the others leave every stencil. Giving such
+  walls p0 instead contradicts hydrostatics (a tank at rest sank at its top corners), and
+  letting them take part made the floor ahead of a front a pressure source
+  (docs/design-notes.md).
+- Its pressure row is the Neumann row dp/dn = (rho / dt) (v* - v_wall) . n = rho g . n.
+- In the viscous term a no-slip wall is at rest and a free-slip wall carries the tangential
+  part of the weighted mean velocity of its fluid neighbours; in div v* it carries that (or
+  rest) plus the tangential part of the fluid's increment v* - v beside it, plus dt g . n along
+  its normal (with the fluid's whole v* on no-slip walls the channel's flow spread by 2.4%;
+  with the walls at rest for the increment too, a column at rest missed hydrostatics by 14%).
+"""
+import numpy as np
+
+from ..geometry import FLUID, WALL, nearest_wall
+from ..parallel import first_text
+from ..surface import detect
+from ..wls import NEUMANN
+from .base import Part
+
+MIN_FLUID_NEIGHBOURS = 3  # bulk fluid neighbours a boundary particle needs to take part
+CLEARANCE = 0.25  # spacings: no fluid particle ends a move closer to a wall
+
+
+def covered_by_fluid(state, view):
+    """Owned particles with at least MIN_FLUID_NEIGHBOURS fluid neighbours that are not on the
+    free surface (collective: exchanges the flags)."""
+    bulk_l = view.fluid_l & ~view.extend(state["free_surface"])
+    return view.count_neighbours(bulk_l) >= MIN_FLUID_NEIGHBOURS
+
+
+def tangential(vectors, normals):
+    """The part of each vector along its particle's tangent: v - (v . n) n."""
+    return vectors - np.einsum("ij,ij->i", vectors, normals)[:, None] * normals
+
+
+class Walls(Part):
+    name = "walls"
+    stages = {"after_move": "move", "inactive": "walls"}
+
+    def __init__(self, comm, walls, physics, beta, free_surface, slip):
+        self.comm = comm
+        self.walls = walls
+        self.physics = physics
+        self.beta = beta
+        self.free_surface = free_surface  # whether the fluid has one (walls can be exposed)
+        self.slip = slip
+
+    @classmethod
+    def from_scene(cls, scene, setup):
+        if not scene.walls:
+            return None
+        slip = not all(w.condition == "no-slip" for w in scene.walls)
+        return cls(setup.comm, scene.walls, setup.physics, scene.particles["surface_circle"],
+                   not setup.enclosed, slip)
+
+    def after_move(self, state):
+        """Push the fluid particles that came within CLEARANCE spacings of a wall, or behind
+        it, back along the wall normal; their velocity into the wall is removed."""
+        fluid = np.flatnonzero(state["kind"] == FLUID)
+        if not len(fluid):
+            return {}
+        x, v = state["x"], state["v"]
+        behind, _, normal = nearest_wall(self.walls, x[fluid])
+        limit = -CLEARANCE * self.physics.spacing
+        push = behind > limit
+        if push.any():
+            k = fluid[push]
+            x[k] -= (behind[push] - limit)[:, None] * normal[push]
+            vn = np.einsum("ij,ij->i", v[k], normal[push])
+            v[k] -= np.maximum(vn, 0.0)[:, None] * normal[push]
+        return {}
+
+    def inactive(self, state, view):
+        active = covered_by_fluid(state, view) & ~self._exposed(state, view)
+        return (state["kind"] == WALL) & ~active
+
+    def _exposed(self, state, view):
+        """Owned wall particles on which an empty test circle fits on the fluid side (the free
+        surface meets the wall there); none without a free surface. No margin from the walls'
+        lines here (unlike the free-surface test): with one, the dam break (seed 7) lost a
+        particle through the floor at t = 0.094."""
+        exposed = np.zeros(state.n, dtype=bool)
+        rows = np.flatnonzero(state["kind"] == WALL)
+        if self.free_surface and len(rows):
+            exposed[rows] = detect(view.x, rows, view.fluid_l, ~view.fluid_l, view.normal,
+                                   self.beta * self.physics.h)
+        return exposed
+
+    def viscous_velocity(self, flow, v):
+        if self.slip:
+            walls = flow.state["kind"] == WALL
+            v[walls] = tangential(flow.fluid_mean("velocity"), flow.state["normal"])[walls]
+
+    def divergence_velocity(self, flow, v_div):
+        state = flow.state
+        walls = state["kind"] == WALL
+        n = state["normal"]
+        own = tangential(flow.fluid_mean("velocity"), n) if self.slip else state["v"]
+        v_div[walls] = (own + tangential(flow.fluid_mean("increment"), n)
+                        + flow.dt * flow.normal_acceleration[:, None] * n)[walls]
+
+    def pressure_conditions(self, flow, conditions):
+        conditions.row_kind[(flow.state["kind"] == WALL) & flow.view.active] = NEUMANN
+
+    def health(self, state):
+        """A fluid particle farther from the walls' bounding box than its size escaped."""
+        points = np.concatenate([np.array(w.polyline) for w in self.walls])
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        margin = (hi - lo).max()
+        x = state["x"]
+        out = (state["kind"] == FLUID) & ((x < lo - margin) | (x > hi + margin)).any(axis=1)
+        text = None
+        if out.any():
+            k = int(np.flatnonzero(out)[0])
+            text = f"particle {int(state['ids'][k])} at ({x[k, 0]:.6g}, {x[k, 1]:.6g})"
+        found = first_text(self.comm, text)
+        return f"{found} escaped every wall" if found else None

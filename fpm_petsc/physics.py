@@ -1,0 +1,20 @@
+"""The settings every part of the step shares: the fluid's density and ambient pressure, and
+the discretisation (spacing, smoothing length, weight, the stencils' fallback threshold)."""
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Physics:
+    rho: float
+    p0: float
+    h: float
+    spacing: float
+    alpha: float
+    fallback_eigenvalue: float  # below it a stencil falls back to a linear gradient
+
+    @classmethod
+    def from_scene(cls, scene):
+        f, p = scene.fluid, scene.particles
+        return cls(rho=f["density"], p0=f["ambient_pressure"], h=p["smoothing_length"],
+                   spacing=p["spacing"], alpha=p["alpha"],
+                   fallback_eigenvalue=p["fallback_eigenvalue"])

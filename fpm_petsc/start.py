@@ -1,0 +1,72 @@
+"""How a run starts: the scene's particles (each rank making its share) or a checkpoint's, the
+parts of the step the scene calls for, and the checks that stop a bad scene before the first
+step."""
+import numpy as np
+
+from .effects import Setup, parts_for
+from .geometry import FLUID, _winding_inside, body_id_starts, closed_loops, initial_particles
+from .geometry import nearest_wall
+from .io.checkpoint import read_checkpoint
+from .parallel import RCB, global_all, global_count, global_max, migrate
+from .physics import Physics
+from .scene import SceneError
+from .state import STATE_FIELDS, State
+
+
+def initial_state(comm, scene):
+    """(state, decomposition): the scene's particles spread over comm by RCB, with the checks
+    of the bodies (collective)."""
+    part = initial_particles(scene, comm.rank, comm.size)
+    n = len(part.ids)
+    arrays = dict(part.arrays(), free_surface=np.zeros(n, dtype=bool), curvature=np.zeros(n))
+    _check_bodies(comm, scene, arrays)
+    rcb = RCB.build(comm, arrays["x"])
+    next_id = int(global_max(comm, arrays["ids"] + 1, empty=0))
+    return State(migrate(comm, rcb.owner(arrays["x"]), arrays), next_id=next_id), rcb
+
+
+def restart_state(comm, path):
+    """(state, decomposition, meta) from a checkpoint (collective)."""
+    try:
+        arrays, meta, rcb = read_checkpoint(comm, path, STATE_FIELDS)
+    except (OSError, KeyError) as error:
+        raise SceneError(path, "", f"cannot be read as a checkpoint ({error})") from None
+    # Checkpoints written before particle management have no next_id: any unused id does.
+    next_id = int(meta["next_id"]) if "next_id" in meta else \
+        int(global_max(comm, arrays["ids"] + 1, empty=0))
+    state = State(arrays, time=float(meta["time"]), step=int(meta["step"]), next_id=next_id)
+    return state, rcb, meta
+
+
+def step_parts(comm, scene, state):
+    """The parts of the step that the scene calls for; the free surface only where some fluid
+    is not enclosed by walls and boundaries joined into closed loops (collective)."""
+    physics = Physics.from_scene(scene)
+    setup = Setup(comm=comm, state=state, physics=physics, body_starts=body_id_starts(scene),
+                  enclosed=_enclosed(comm, scene, state))
+    return physics, parts_for(scene, setup)
+
+
+def _enclosed(comm, scene, state):
+    closed = closed_loops([w.polyline for w in scene.walls + scene.boundaries])
+    if not closed:
+        return False
+    fluid = state["x"][state["kind"] == FLUID]
+    inside = np.zeros(len(fluid), dtype=bool)
+    for line in closed:
+        inside |= _winding_inside(line, fluid)
+    return global_all(comm, inside.all())
+
+
+def _check_bodies(comm, scene, arrays):
+    fluid = arrays["kind"] == FLUID
+    if global_count(comm, fluid) == 0:
+        raise SceneError(scene.path, "body", "the bodies hold no fluid particle (all lie within "
+                                             "0.9 spacings of a wall, or are too small)")
+    if scene.walls:
+        behind, _, _ = nearest_wall(scene.walls, arrays["x"][fluid])
+        worst = global_max(comm, behind, empty=-np.inf)
+        if worst > 0:
+            raise SceneError(scene.path, "body", f"fluid lies behind a wall (up to {worst:.3g} "
+                                                 "beyond it): bodies must be on the walls' "
+                                                 "fluid side (on the left walking along them)")

@@ -1,0 +1,137 @@
+"""One step's view of the particles on their new positions: the ghosts, the local (owned +
+ghost) arrays and the neighbour lists, with what several parts of the step derive from them
+(computed once per view)."""
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import Delaunay, QhullError
+
+from .geometry import FLUID
+from .kernels.taylor import weight
+from .neighbours import Neighbours, find_neighbours
+from .parallel import Halo
+from .wls import derivative_stencils, fit_values
+
+
+@dataclass
+class LocalView:
+    """halo, local positions, kinds, normals and permanent ids (owned first, then ghosts), the
+    neighbour lists of the owned particles and which of them take part in the step (`active`:
+    boundary particles that no bulk fluid covers do not)."""
+
+    halo: Halo
+    x: np.ndarray
+    kind: np.ndarray
+    normal: np.ndarray
+    ids: np.ndarray
+    neighbours: Neighbours
+    active: np.ndarray
+    fluid_l: np.ndarray
+    _triangles: np.ndarray = None
+    _fluid_weights: tuple = None
+    _fluid_fit: "FluidFit" = None
+
+    @classmethod
+    def build(cls, comm, decomposition, state, h, width):
+        """The view of `state` with neighbours within h and ghosts within `width` >= h of an
+        owned particle (collective)."""
+        halo = Halo.build(comm, decomposition, state["x"], state["ids"], width)
+        x_l = np.concatenate([state["x"], halo.ghost_x])
+        kind_l = halo.extend(state["kind"])
+        return cls(halo=halo, x=x_l, kind=kind_l, normal=halo.extend(state["normal"]),
+                   ids=np.concatenate([state["ids"], halo.ghost_ids]),
+                   neighbours=find_neighbours(x_l, state.n, h),
+                   active=np.ones(state.n, dtype=bool), fluid_l=kind_l == FLUID)
+
+    @property
+    def n_owned(self):
+        return self.neighbours.n_rows
+
+    def extend(self, owned):
+        """The owned values followed by the ghosts' (collective)."""
+        return self.halo.extend(owned)
+
+    def destroy(self):
+        self.halo.destroy()
+
+    def deactivate(self, inactive):
+        """The owned particles of the mask `inactive` leave the step: out of every neighbour
+        list, not active (collective: exchanges the mask)."""
+        self.active = ~inactive
+        keep = self.extend(self.active)[self.neighbours.idx]
+        self.neighbours = self.neighbours.subset(keep)
+        self._fluid_weights = self._fluid_fit = None  # of the old lists
+
+    def count_neighbours(self, local_mask):
+        """How many neighbours of each owned particle are marked in the local mask."""
+        nbrs = self.neighbours
+        return np.bincount(nbrs.rows(), weights=local_mask[nbrs.idx], minlength=nbrs.n_rows)
+
+    def fluid_weights(self, h, alpha):
+        """(row, weight, row total) of the neighbour entries, the weight w(r) for fluid
+        neighbours and 0 for the others, computed once per view."""
+        if self._fluid_weights is None:
+            nbrs = self.neighbours
+            rows = nbrs.rows()
+            d = self.x[nbrs.idx] - self.x[rows]
+            w = weight((d * d).sum(axis=1) / h ** 2, alpha) * self.fluid_l[nbrs.idx]
+            self._fluid_weights = (rows, w, np.bincount(rows, weights=w, minlength=nbrs.n_rows))
+        return self._fluid_weights
+
+    def fluid_mean(self, values_l, h, alpha):
+        """The weighted mean sum_j w_ij v_j / sum_j w_ij of each owned particle's fluid
+        neighbours' local values (n_local, dim)."""
+        rows, w, total = self.fluid_weights(h, alpha)
+        idx = self.neighbours.idx
+        return np.stack([np.bincount(rows, weights=w * values_l[idx, a], minlength=len(total))
+                         for a in range(values_l.shape[1])], axis=1) / \
+            np.maximum(total, 1e-300)[:, None]
+
+    def fluid_neighbours(self, rows=None):
+        """The neighbour lists with the fluid particles only (of the given rows only, a mask;
+        the others left empty)."""
+        nbrs = self.neighbours
+        keep = self.fluid_l[nbrs.idx]
+        if rows is not None:
+            keep &= rows[nbrs.rows()]
+        return nbrs.subset(keep)
+
+    def fluid_fit(self, h, alpha, stencil_quality, weak):
+        """The FluidFit of this view (computed once): rows whose fluid neighbourhood's quality
+        (the stencils' min_eig where every neighbour is fluid) is below `weak` are not good."""
+        if self._fluid_fit is None:
+            nbrs = self.neighbours
+            others = np.bincount(nbrs.rows(), weights=~self.fluid_l[nbrs.idx],
+                                 minlength=nbrs.n_rows) > 0
+            good = stencil_quality >= weak
+            if others.any():  # the quality of the fluid part of the mixed neighbourhoods
+                mixed = self.fluid_neighbours(others)
+                quality = derivative_stencils(self.x, mixed, h, alpha=alpha,
+                                              eig_floor=-1.0).min_eig
+                good[others] = quality[others] >= weak
+                nbrs = self.fluid_neighbours()
+            self._fluid_fit = FluidFit(values=fit_values(self.x, nbrs, h, alpha=alpha),
+                                       good=good)
+        return self._fluid_fit
+
+    def triangles(self):
+        """The Delaunay triangles of the local particles (corner indices; none where all lie on
+        a line), computed once: the diagnostics and particle management share them."""
+        if self._triangles is None:
+            try:
+                self._triangles = Delaunay(self.x).simplices if len(self.x) >= 3 else None
+            except QhullError:
+                self._triangles = None
+            if self._triangles is None:
+                self._triangles = np.zeros((0, 3), dtype=np.int64)
+        return self._triangles
+
+
+@dataclass(frozen=True)
+class FluidFit:
+    """The second-order WLS fit of each owned particle's value through its fluid neighbours:
+    values (n_owned x n_local, wls.fit_values) and good (rows whose fluid neighbourhood's
+    moment matrix is not weak)."""
+
+    values: object
+    good: np.ndarray
