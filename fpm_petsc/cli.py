@@ -117,6 +117,10 @@ def check(comm, args):
         print(f"scene      {scene.name} ({scene.path})")
         print(f"particles  {', '.join(f'{n} {name}' for n, name in counts if n)}; spacing "
               f"{scene.particles['spacing']:g}, h {scene.particles['smoothing_length']:g}")
+        for b, body in enumerate(scene.bodies):
+            if body.expressions():
+                print(f"{f'body[{b}]':<10} from expressions: " + ", ".join(
+                    f"{name} = {e.text}" for name, e in body.expressions()))
         print(f"effects    {', '.join(sim.effects)}")
         print(f"stages     {', '.join(sim.stepper.stage_names())}")
         sweeps = ""

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .expressions import Expression, ExpressionError
+from .scene import SceneError
 from .seeding import hashed_uniform, index_share
 
 FLUID, WALL, INFLOW, OUTFLOW = 0, 1, 2, 3
@@ -232,12 +234,13 @@ def initial_particles(scene, rank=0, size=1):
     """This rank's share of the scene's fluid, wall, inflow and outflow particles (local; the
     same particles, with the same ids, for any number of ranks). Inflow particles fill a buffer
     of inflow_layers() layers behind the inflow line and carry its velocity; outflow particles
-    sit on their line and carry its pressure."""
+    sit on their line and carry its pressure. Raises SceneError where a body's expression is not
+    finite at one of this rank's particles (on this rank only)."""
     settings = scene.particles
     dx = settings["spacing"]
     p0 = scene.fluid["ambient_pressure"]
     parts, offset = [], 0
-    for body in scene.bodies:
+    for b, body in enumerate(scene.bodies):
         count, place = body_candidates(body, dx)
         k = index_share(count, rank, size)
         x, keep = place(k, settings["layout"], settings["jitter"], settings["seed"] + offset)
@@ -245,12 +248,8 @@ def initial_particles(scene, rank=0, size=1):
             _, near, _ = nearest_wall(scene.walls + scene.boundaries, x)
             keep &= near >= 0.9 * dx
         x, k = x[keep], k[keep]
-        v = np.tile(np.array(body.velocity), (len(x), 1))
-        if body.angular_velocity:
-            centre = _centroid(body)
-            r = x - centre
-            v += body.angular_velocity * np.stack([-r[:, 1], r[:, 0]], axis=1)
-        parts.append(Particles(x=x, v=v, p=np.full(len(x), p0),
+        v, p = _initial_fields(scene, b, x)
+        parts.append(Particles(x=x, v=v, p=p,
                                kind=np.full(len(x), FLUID, np.int8), normal=np.zeros_like(x),
                                ids=offset + k))
         offset += count
@@ -279,6 +278,27 @@ def initial_particles(scene, rank=0, size=1):
                                normal=normals[k], ids=offset + k))
         offset += len(points)
     return Particles.concatenate(parts)
+
+
+def _initial_fields(scene, b, x):
+    """(velocity, pressure) of body b's particles at x: its numbers or expressions (in x, y and
+    its centroid cx, cy), the velocity plus its rotation about the centroid."""
+    body, centre = scene.bodies[b], _centroid(scene.bodies[b])
+
+    def values(name, given):
+        if not isinstance(given, Expression):
+            return np.full(len(x), given, dtype=np.float64)
+        try:
+            return given(x[:, 0], x[:, 1], *centre)
+        except ExpressionError as error:
+            raise SceneError(scene.path, f"body[{b}].{name}", str(error)) from None
+
+    v = np.stack([values(f"velocity[{k}]", c) for k, c in enumerate(body.velocity)], axis=1)
+    if body.angular_velocity:
+        r = x - centre
+        v += body.angular_velocity * np.stack([-r[:, 1], r[:, 0]], axis=1)
+    p0 = scene.fluid["ambient_pressure"]
+    return v, values("pressure", p0 if body.pressure is None else body.pressure)
 
 
 def inflow_layers(h, dx):

@@ -12,19 +12,22 @@ from types import MappingProxyType
 
 import numpy as np
 
+from .expressions import Expression, ExpressionError
+
 
 class SceneError(ValueError):
     """A scene that cannot run: the file, the field and what is wrong, in one line."""
 
     def __init__(self, path, where, message):
-        self.path, self.where = path, where
+        self.path, self.where, self.message = path, where, message
         super().__init__(f"{path}: {where}: {message}" if where else f"{path}: {message}")
 
 
 @dataclass(frozen=True)
 class Field:
     """One setting: its TOML name, kind ("float", "int", "str", "bool", "vector", "table",
-    "points", "str_list"), default (None: required), bounds and allowed values."""
+    "points", "str_list", "expression": a number or an expression string, "expression_vector":
+    2 of them), default (None: required), bounds and allowed values."""
 
     name: str
     kind: str
@@ -132,8 +135,11 @@ BODY_FIELDS = {
                         _f("rotation", "float", 0.0, help="degrees")],
 }
 BODY_COMMON = [_f("shape", "str", required=True, choices=tuple(BODY_FIELDS)),
-               _f("velocity", "vector", (0.0, 0.0)),
-               _f("angular_velocity", "float", 0.0, help="rad/s about the body's centroid")]
+               _f("velocity", "expression_vector", (0.0, 0.0),
+                  help="[u, v]: numbers or expressions in x, y, cx, cy (the centroid)"),
+               _f("angular_velocity", "float", 0.0, help="rad/s about the body's centroid"),
+               _f("pressure", "expression", None,
+                  help="initial pressure, a number or an expression (default: ambient)")]
 WALL_FIELDS = [_f("condition", "str", "no-slip", choices=("no-slip", "free-slip")),
                _f("polyline", "points", required=True)]
 BOUNDARY_FIELDS = [_f("kind", "str", required=True, choices=("inflow", "outflow")),
@@ -143,10 +149,20 @@ BOUNDARY_FIELDS = [_f("kind", "str", required=True, choices=("inflow", "outflow"
 
 @dataclass(frozen=True)
 class Body:
+    """A fluid body: velocity holds 2 floats or Expressions; pressure is a float, an Expression
+    or None (the ambient pressure)."""
+
     shape: str
     velocity: tuple
     angular_velocity: float
     params: dict
+    pressure: object = None
+
+    def expressions(self):
+        """(field, Expression) of the fields given as expressions, e.g. ("velocity[1]", ...)."""
+        fields = [(f"velocity[{k}]", v) for k, v in enumerate(self.velocity)]
+        fields.append(("pressure", self.pressure))
+        return [(name, value) for name, value in fields if isinstance(value, Expression)]
 
 
 @dataclass(frozen=True)
@@ -226,6 +242,13 @@ def _convert(path, where, spec, value):
         if not all(math.isfinite(c) for c in value):
             raise SceneError(path, where, "must have finite components")
         value = tuple(float(c) for c in value)
+    elif kind == "expression":
+        value = _expression(path, where, value)
+    elif kind == "expression_vector":
+        if not isinstance(value, list) or len(value) != 2:
+            raise SceneError(path, where, f"must be a list of 2 numbers or expressions, "
+                                          f"not {value!r}")
+        value = tuple(_expression(path, f"{where}[{k}]", c) for k, c in enumerate(value))
     elif kind == "points":
         if not isinstance(value, list) or len(value) < 2:
             raise SceneError(path, where, "must be a list of at least 2 points [x, y]")
@@ -253,6 +276,18 @@ def _convert(path, where, spec, value):
     if spec.high is not None and value > spec.high:
         raise SceneError(path, where, f"must be <= {spec.high:g}, not {value!r}")
     return value
+
+
+def _expression(path, where, value):
+    """A number (as float) or an expression string (as a checked Expression)."""
+    if isinstance(value, str):
+        try:
+            return Expression(value)
+        except ExpressionError as error:
+            raise SceneError(path, where, str(error)) from None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SceneError(path, where, f"must be a number or an expression string, not {value!r}")
+    return _convert(path, where, Field(where, "float"), value)
 
 
 def _table(path, where, specs, raw):
@@ -295,8 +330,9 @@ def _body(path, where, raw):
         if area <= 0:
             raise SceneError(path, f"{where}.vertices",
                              "must be counter-clockwise and enclose an area")
-    params = {k: v for k, v in values.items() if k not in ("shape", "velocity", "angular_velocity")}
-    return Body(shape=shape, velocity=values["velocity"],
+    common = {spec.name for spec in BODY_COMMON}
+    params = {k: v for k, v in values.items() if k not in common}
+    return Body(shape=shape, velocity=values["velocity"], pressure=values["pressure"],
                 angular_velocity=values["angular_velocity"], params=params)
 
 

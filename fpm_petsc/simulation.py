@@ -18,7 +18,7 @@ from .geometry import (FLUID, INFLOW, OUTFLOW, WALL, _winding_inside, body_id_st
 from .io import write_particles
 from .io.checkpoint import read_checkpoint, write_checkpoint
 from .io.xdmf import entries_from_files, write_index, write_single
-from .parallel import RCB, global_max, migrate, owned_offset
+from .parallel import RCB, first_given, global_max, migrate, owned_offset
 from .management import Management
 from .pressure import make_solver
 from .scene import SceneError
@@ -71,7 +71,13 @@ def effects_of(comm, scene, state):
 
 def initial_state(comm, scene):
     """The scene's particles spread over comm by RCB, with its checks (collective)."""
-    part = initial_particles(scene, comm.rank, comm.size)
+    try:
+        part, failure = initial_particles(scene, comm.rank, comm.size), None
+    except SceneError as error:  # a body's expression not finite here: every rank stops
+        part, failure = None, (error.where, error.message)
+    failure = first_given(comm, failure)
+    if failure is not None:
+        raise SceneError(scene.path, *failure)
     n = len(part.ids)
     arrays = dict(part.arrays(),
                   free_surface=np.zeros(n, dtype=bool), curvature=np.zeros(n))

@@ -97,6 +97,15 @@ def bad_scenes():
     s = copy.deepcopy(GOOD)
     del s["body"]
     out.append(("no body", to_toml(s)))
+    expressions = [("velocity", ["z", 0.0]), ("velocity", [0.0, "x.real"]),
+                   ("velocity", ["sin(x", 0.0]), ("velocity", ["1", "2", "3"]),
+                   ("velocity", [True, "x"]), ("pressure", "__import__('os')"),
+                   ("pressure", [1.0]), ("pressure", "x if y else 1"), ("pressure", "9**9**9"),
+                   ("velocity", ["log(x)", 0.0]), ("pressure", "sqrt(0.95 - y)")]
+    for name, value in expressions:  # refused when parsed, or (the last 3) not finite
+        s = copy.deepcopy(GOOD)
+        s["body"][0][name] = value
+        out.append((f"expression body.{name}={value!r}", to_toml(s)))
     text = to_toml(GOOD)
     cuts = [text[:n] for n in range(5, int(0.5 * len(text)), 9)]
     out += [(f"truncated at {len(c)}", c) for c in cuts]

@@ -34,3 +34,9 @@ def owned_offset(comm, n_owned):
     """(first global index of this rank's owned particles, global count) (collective)."""
     offset = comm.exscan(int(n_owned), op=MPI.SUM)
     return (offset or 0) if comm.rank else 0, comm.allreduce(int(n_owned), op=MPI.SUM)
+
+
+def first_given(comm, value):
+    """The value of the lowest rank that gives one (not None), on every rank; None where no
+    rank does (collective; values are pickled)."""
+    return next((v for v in comm.allgather(value) if v is not None), None)
