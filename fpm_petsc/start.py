@@ -7,7 +7,7 @@ from .effects import Setup, parts_for
 from .geometry import FLUID, _winding_inside, body_id_starts, closed_loops, initial_particles
 from .geometry import nearest_wall
 from .io.checkpoint import read_checkpoint
-from .parallel import RCB, global_all, global_count, global_max, migrate
+from .parallel import RCB, first_given, global_all, global_count, global_max, migrate
 from .physics import Physics
 from .scene import SceneError
 from .state import STATE_FIELDS, State
@@ -16,7 +16,13 @@ from .state import STATE_FIELDS, State
 def initial_state(comm, scene):
     """(state, decomposition): the scene's particles spread over comm by RCB, with the checks
     of the bodies (collective)."""
-    part = initial_particles(scene, comm.rank, comm.size)
+    try:
+        part, failure = initial_particles(scene, comm.rank, comm.size), None
+    except SceneError as error:  # a body's expression not finite here: every rank stops
+        part, failure = None, (error.where, error.message)
+    failure = first_given(comm, failure)
+    if failure is not None:
+        raise SceneError(scene.path, *failure)
     n = len(part.ids)
     arrays = dict(part.arrays(), free_surface=np.zeros(n, dtype=bool), curvature=np.zeros(n))
     _check_bodies(comm, scene, arrays)

@@ -18,7 +18,7 @@ import numpy as np
 
 from .geometry import FLUID
 from .kernels.taylor import weight
-from .parallel import RCB, first_text, global_count, migrate, needs_rebalance
+from .parallel import RCB, first_given, global_count, migrate, needs_rebalance
 from .pressure import PoissonSystem
 from .view import LocalView
 from .wls import (DIRICHLET, INTERIOR, DegenerateStencilError, derivative_stencils,
@@ -163,7 +163,7 @@ class Stepper:
             message = None
         except DegenerateStencilError as error:
             ops, message = None, str(error)
-        message = first_text(self.comm, message)
+        message = first_given(self.comm, message)
         if message is None:
             self._each("on_stencils", state, view, ops)
         view.destroy()

@@ -18,7 +18,7 @@
 import numpy as np
 
 from ..geometry import FLUID, WALL, nearest_wall
-from ..parallel import first_text
+from ..parallel import first_given
 from ..surface import detect
 from ..wls import NEUMANN
 from .base import Part
@@ -119,5 +119,5 @@ class Walls(Part):
         if out.any():
             k = int(np.flatnonzero(out)[0])
             text = f"particle {int(state['ids'][k])} at ({x[k, 0]:.6g}, {x[k, 1]:.6g})"
-        found = first_text(self.comm, text)
+        found = first_given(self.comm, text)
         return f"{found} escaped every wall" if found else None

@@ -65,9 +65,10 @@ def gathered_values(comm, values):
     return np.concatenate([np.asarray(v) for v in comm.allgather(np.asarray(values))])
 
 
-def first_text(comm, text):
-    """The first text (in rank order) that is not None, or None where every rank has None."""
-    return next((t for t in comm.allgather(text) if t), None)
+def first_given(comm, value):
+    """The value of the lowest rank that gives one (not None), on every rank; None where no
+    rank does (values are pickled)."""
+    return next((v for v in comm.allgather(value) if v is not None), None)
 
 
 def text_of_largest(comm, value, text):
