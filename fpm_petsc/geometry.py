@@ -324,6 +324,13 @@ def body_id_starts(scene):
     return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
 
+def wall_id_starts(scene):
+    """The first permanent id of each wall, and the end of the last one: wall w owns the ids in
+    [starts[w], starts[w + 1]) (wall particles are never made or removed)."""
+    counts = [len(wall_points(wall, scene.particles["spacing"])[0]) for wall in scene.walls]
+    return body_id_starts(scene)[-1] + np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
 def _centroid(body):
     if body.shape == "disk":
         return np.array(body.params["center"])

@@ -17,7 +17,7 @@
 """
 import numpy as np
 
-from ..geometry import FLUID, WALL, nearest_wall
+from ..geometry import FLUID, WALL, nearest_wall, wall_id_starts
 from ..parallel import first_given
 from ..surface import detect
 from ..wls import NEUMANN
@@ -43,21 +43,29 @@ class Walls(Part):
     name = "walls"
     stages = {"after_move": "move", "inactive": "walls"}
 
-    def __init__(self, comm, walls, physics, beta, free_surface, slip):
+    def __init__(self, comm, walls, id_starts, physics, beta, free_surface):
         self.comm = comm
         self.walls = walls
+        self.id_starts = id_starts  # wall w owns the ids [id_starts[w], id_starts[w + 1])
+        self.free_slip = np.array([w.condition == "free-slip" for w in walls])
         self.physics = physics
         self.beta = beta
         self.free_surface = free_surface  # whether the fluid has one (walls can be exposed)
-        self.slip = slip
 
     @classmethod
     def from_scene(cls, scene, setup):
         if not scene.walls:
             return None
-        slip = not all(w.condition == "no-slip" for w in scene.walls)
-        return cls(setup.comm, scene.walls, setup.physics, scene.particles["surface_circle"],
-                   not setup.enclosed, slip)
+        return cls(setup.comm, scene.walls, wall_id_starts(scene), setup.physics,
+                   scene.particles["surface_circle"], not setup.enclosed)
+
+    def _slipping(self, state):
+        """The owned particles of free-slip walls."""
+        slipping = np.zeros(state.n, dtype=bool)
+        walls = np.flatnonzero(state["kind"] == WALL)
+        wall_of = np.searchsorted(self.id_starts, state["ids"][walls], side="right") - 1
+        slipping[walls] = self.free_slip[wall_of]
+        return slipping
 
     def after_move(self, state):
         """Push the fluid particles that came within CLEARANCE spacings of a wall, or behind
@@ -93,15 +101,18 @@ class Walls(Part):
         return exposed
 
     def viscous_velocity(self, flow, v):
-        if self.slip:
-            walls = flow.state["kind"] == WALL
-            v[walls] = tangential(flow.fluid_mean("velocity"), flow.state["normal"])[walls]
+        if self.free_slip.any():
+            slipping = self._slipping(flow.state)
+            v[slipping] = tangential(flow.fluid_mean("velocity"), flow.state["normal"])[slipping]
 
     def divergence_velocity(self, flow, v_div):
         state = flow.state
         walls = state["kind"] == WALL
         n = state["normal"]
-        own = tangential(flow.fluid_mean("velocity"), n) if self.slip else state["v"]
+        own = state["v"]
+        if self.free_slip.any():
+            slipping = self._slipping(state)
+            own = np.where(slipping[:, None], tangential(flow.fluid_mean("velocity"), n), own)
         v_div[walls] = (own + tangential(flow.fluid_mean("increment"), n)
                         + flow.dt * flow.normal_acceleration[:, None] * n)[walls]
 
