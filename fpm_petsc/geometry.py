@@ -60,19 +60,25 @@ def _polygon(body):
 
 
 def _outline_points(body, dx):
-    """Points along the body's outline at about the spacing (vertices included)."""
+    """(points, outward unit normals) along the body's outline at about the spacing (vertices
+    included, with the normal halfway between their edges')."""
     if body.shape == "disk":
         n = max(8, int(round(2 * np.pi * body.params["radius"] / dx)))
         angle = 2 * np.pi * np.arange(n) / n
-        return np.array(body.params["center"]) + body.params["radius"] * np.stack(
-            [np.cos(angle), np.sin(angle)], axis=1)
+        radial = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        return np.array(body.params["center"]) + body.params["radius"] * radial, radial
     vertices = _polygon(body)
-    points = []
-    for a, b in zip(vertices, np.roll(vertices, -1, axis=0)):
-        n = max(1, int(round(np.linalg.norm(b - a) / dx)))
+    points, normals = [], []
+    edges = np.roll(vertices, -1, axis=0) - vertices
+    outward = np.stack([edges[:, 1], -edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
+    for k, (a, edge) in enumerate(zip(vertices, edges)):
+        n = max(1, int(round(np.linalg.norm(edge) / dx)))
         t = np.arange(n)[:, None] / n
-        points.append(a + t * (b - a))
-    return np.concatenate(points)
+        points.append(a + t * edge)
+        corner = outward[k] + outward[k - 1]
+        normals.append(np.concatenate([[corner / np.linalg.norm(corner)],
+                                       np.tile(outward[k], (n - 1, 1))]))
+    return np.concatenate(points), np.concatenate(normals)
 
 
 def _distance_inside(body, x):
@@ -122,7 +128,7 @@ def body_candidates(body, dx):
         step = (hi - lo) / n
         count = int((n[0] + 1) * (n[1] + 1))
 
-        def place(k, layout, jitter, seed):
+        def place(k, layout, jitter, seed, outline_jitter=0.0):
             i, j = k % (n[0] + 1), k // (n[0] + 1)
             x = lo + np.stack([i, j], axis=1) * step
             inner = (i > 0) & (i < n[0]) & (j > 0) & (j < n[1])
@@ -130,18 +136,20 @@ def body_candidates(body, dx):
             return x, np.ones(len(k), dtype=bool)
 
         return count, place
-    outline = _outline_points(body, dx)
+    outline, outline_normal = _outline_points(body, dx)
     n = np.floor((hi - lo) / dx).astype(np.int64) + 1
     lattice = int(n[0] * n[1])
 
-    def place(k, layout, jitter, seed):
+    def place(k, layout, jitter, seed, outline_jitter=0.0):
         on_lattice = k < lattice
         kl = k[on_lattice]
         x = np.empty((len(k), 2))
         x[on_lattice] = lo + dx * np.stack([kl % n[0], kl // n[0]], axis=1) + 0.5 * (
             (hi - lo) - dx * (n - 1))
         x[on_lattice] += _shift(kl, layout, jitter, seed, np.array([dx, dx]))
-        x[~on_lattice] = outline[k[~on_lattice] - lattice]
+        ko = k[~on_lattice]
+        shift = outline_jitter * dx * (2 * hashed_uniform(seed, ko, 2) - 1)
+        x[~on_lattice] = outline[ko - lattice] + shift[:, None] * outline_normal[ko - lattice]
         keep = np.ones(len(k), dtype=bool)
         keep[on_lattice] = _distance_inside(body, x[on_lattice]) >= 0.5 * dx
         return x, keep
@@ -244,7 +252,8 @@ def initial_particles(scene, rank=0, size=1):
     for b, body in enumerate(scene.bodies):
         count, place = body_candidates(body, dx)
         k = index_share(count, rank, size)
-        x, keep = place(k, settings["layout"], settings["jitter"], settings["seed"] + offset)
+        x, keep = place(k, settings["layout"], settings["jitter"], settings["seed"] + offset,
+                        settings["outline_jitter"])
         if scene.walls or scene.boundaries:
             _, near, _ = nearest_wall(scene.walls + scene.boundaries, x)
             keep &= near >= 0.9 * dx

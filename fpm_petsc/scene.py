@@ -64,6 +64,9 @@ SECTIONS = {
         _f("layout", "str", "jittered", choices=("lattice", "jittered", "random")),
         _f("seed", "int", 1, low=0, help="for jittered and random layouts"),
         _f("jitter", "float", 0.2, low=0.0, high=0.45, help="jittered layout: shift / spacing"),
+        _f("outline_jitter", "float", 0.0, low=0.0, high=0.3,
+           help="the outline particles of disks and polygons shifted along their normal by up "
+                "to this many spacings, at random (0: on the outline)"),
         _f("alpha", "float", 6.0, low=0.0, low_open=True, help="Gaussian weight exp(-alpha r^2/h^2)"),
         _f("surface_circle", "float", 0.75, low=0.5, high=1.0,
            help="beta: empty-circle radius / h for free-surface detection"),
