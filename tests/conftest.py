@@ -13,6 +13,16 @@ import pytest
 from mpi4py import MPI
 
 
+def pytest_collection_modifyitems(config, items):
+    """On one rank, a test that compares all ranks with one rank could not fail: deselect it."""
+    if MPI.COMM_WORLD.size > 1:
+        return
+    compared = [item for item in items if item.get_closest_marker("ranks_compared")]
+    if compared:
+        config.hook.pytest_deselected(items=compared)
+        items[:] = [item for item in items if item not in compared]
+
+
 @pytest.fixture
 def comm():
     return MPI.COMM_WORLD
@@ -33,6 +43,8 @@ def pytest_runtest_makereport(item, call):
 @pytest.hookimpl(trylast=True)
 def pytest_configure(config):
     config.addinivalue_line("markers", "serial: runs only in the serial pass (subprocesses)")
+    config.addinivalue_line("markers", "ranks_compared: compares all ranks with one rank, so "
+                                       "it runs only on several ranks (deselected on one)")
     world = MPI.COMM_WORLD
     if world.size > 1 and not config.option.basetemp:
         # One temporary tree per rank: ranks cleaning a shared one race each other.

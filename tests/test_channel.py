@@ -5,10 +5,13 @@ parabola carrying the inflow's flux."""
 import os
 
 import numpy as np
+import pytest
 
 from fpm_petsc.io.results import read_diagnostics, read_snapshot, snapshot_paths
 from fpm_petsc.scene import load
 from fpm_petsc.simulation import Simulation
+
+from compare import assert_same_state
 
 CASE = os.path.join(os.path.dirname(__file__), "..", "cases", "channel_poiseuille.toml")
 END, STEADY = 1.5, 0.75  # the run's end; steady from here on (viscous time H^2 / nu = 1)
@@ -65,13 +68,12 @@ def test_channel_reaches_plane_poiseuille_flow(comm, tmp_path):
     assert abs(carried / inflow - 1) < 0.02
 
 
+@pytest.mark.ranks_compared
 def test_inflow_and_outflow_agree_on_one_and_all_ranks(comm):
     """45 steps (0.12 s): buffer rows enter, are fed and fluid crosses the outflow line."""
     import dataclasses
 
     from mpi4py import MPI
-
-    from fpm_petsc.parallel import global_max
 
     scene = load(CASE)
     scene = dataclasses.replace(scene, pressure=dict(scene.pressure, rtol=1e-12))
@@ -86,10 +88,4 @@ def test_inflow_and_outflow_agree_on_one_and_all_ranks(comm):
     (sim, entered, left), (serial, entered1, left1) = runs
     assert (entered, left) == (entered1, left1)
     assert entered >= 9 and left >= 5
-    order = {i: k for k, i in enumerate(serial.state["ids"].tolist())}
-    k = np.array([order[i] for i in sim.state["ids"].tolist()], dtype=np.int64)
-    assert comm.allreduce(len(k)) == len(serial.state["ids"])
-    assert np.array_equal(sim.state["kind"], serial.state["kind"][k])
-    for name in ("x", "v", "p"):
-        error = global_max(comm, np.abs(sim.state[name] - serial.state[name][k]), empty=0.0)
-        assert error <= 1e-6 * max(np.abs(serial.state[name]).max(), 1.0), name
+    assert_same_state(comm, sim.state, serial.state, names=("x", "v", "p", "kind"))

@@ -1,6 +1,5 @@
 """A column of water at rest in a tank: p = rho g (H - y), and it stays at rest."""
 import numpy as np
-from mpi4py import MPI
 
 from fpm_petsc.geometry import FLUID
 from fpm_petsc.parallel import global_max
@@ -39,7 +38,8 @@ def test_column_at_rest_keeps_hydrostatic_pressure_and_stays_at_rest(comm):
         fluid = sim.state["kind"] == FLUID
         x, p, v = sim.state["x"][fluid], sim.state["p"][fluid], sim.state["v"][fluid]
         exact = 1000.0 * 9.81 * (0.4 - x[:, 1])
-        assert global_max(comm, np.abs(p - exact), empty=0.0) <= 0.02 * rho_g_h
-        assert global_max(comm, np.linalg.norm(v, axis=1), empty=0.0) < 1e-6
+        # measured: 1.4e-8 rho g H (1 rank), 4.3e-9 (2 ranks); speeds 2e-9 m/s
+        assert global_max(comm, np.abs(p - exact), empty=0.0) <= 1e-7 * rho_g_h
+        assert global_max(comm, np.linalg.norm(v, axis=1), empty=0.0) < 1e-7
     assert sim.state.time >= 0.2 - 1e-12
     assert global_max(comm, x[:, 1], empty=-1.0) <= 0.4 + 1e-6  # no particle rose

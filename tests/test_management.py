@@ -1,6 +1,7 @@
 """Particle management: holes are filled, crowded pairs merged, new particles get interpolated
 values, an intact cloud is left alone, and 1 and 2 ranks make the same particles."""
 import numpy as np
+import pytest
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
@@ -8,6 +9,7 @@ from fpm_petsc.geometry import FLUID
 from fpm_petsc.simulation import Simulation
 
 from scenes import drop_scene
+from compare import assert_same_state
 
 HOLE_CENTRE, HOLE = np.array([0.1, 0.05]), 0.06  # takes out two neighbouring lattice particles
 CROWDED = (0.52, 0.5)  # a particle put 0.2 spacings from the lattice particle at (0.5, 0.5)
@@ -67,17 +69,12 @@ def test_a_hole_is_filled_and_a_crowded_pair_merged(comm):
     assert np.isclose(np.linalg.norm(x - [0.51, 0.5], axis=1).min(), 0.0)
 
 
-def test_one_and_two_ranks_make_the_same_particles(comm):
-    results = []
-    for c in (comm, MPI.COMM_SELF):
-        sim = _damaged_drop(c)
-        _manage(sim)
-        ids, x = _gather(c, sim.state, "ids"), _gather(c, sim.state, "x")
-        order = np.argsort(ids)
-        results.append((ids[order], x[order]))
-    (ids, x), (ids1, x1) = results
-    assert np.array_equal(ids, ids1)
-    assert np.abs(x - x1).max() < 1e-12
+@pytest.mark.ranks_compared
+def test_one_and_all_ranks_make_the_same_particles(comm):
+    sim, serial = _damaged_drop(comm), _damaged_drop(MPI.COMM_SELF)
+    _manage(sim)
+    _manage(serial)
+    assert_same_state(comm, sim.state, serial.state, names=("x", "v", "p"), tolerance=1e-12)
 
 
 def test_new_particles_get_the_linear_fit_of_their_neighbours(comm):

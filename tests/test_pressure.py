@@ -8,6 +8,8 @@ from fpm_petsc.manufactured import RCB, poisson_case
 from fpm_petsc.parallel import global_max, global_sum
 from fpm_petsc.pressure import make_solver
 
+from compare import assert_same_per_id
+
 RESOLUTIONS = {"square": (17, 25, 33), "disk": (21, 31, 41)}
 
 
@@ -56,6 +58,7 @@ def test_local_iteration_and_krylov_agree(comm, shape, local):
     assert global_max(comm, np.abs(p_local - p_krylov), empty=0.0) <= 1e-3 * case.errors(p_krylov)[0]
 
 
+@pytest.mark.ranks_compared
 @pytest.mark.parametrize("solver", ["krylov", "local", "sor"])
 def test_same_pressure_per_id_on_one_and_all_ranks(comm, solver):
     rtol = 1e-13 if solver == "krylov" else 1e-12
@@ -63,9 +66,7 @@ def test_same_pressure_per_id_on_one_and_all_ranks(comm, solver):
     p, _ = _solve(case, solver, rtol=rtol)
     serial = poisson_case(MPI.COMM_SELF, "disk", 25)
     p_serial, _ = _solve(serial, solver, rtol=rtol)
-    by_id = dict(zip(serial.cloud.ids.tolist(), p_serial))
-    reference = np.array([by_id[i] for i in case.cloud.ids.tolist()])
-    assert global_max(comm, np.abs(p - reference), empty=0.0) <= 1e-9
+    assert_same_per_id(comm, case.cloud.ids, {"p": p}, serial.cloud.ids, {"p": p_serial}, 1e-9)
 
 
 @pytest.mark.parametrize("solver", ["krylov", "local", "sor"])

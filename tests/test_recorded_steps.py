@@ -6,8 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from fpm_petsc.parallel import global_max, global_sum
-
+from compare import assert_same_per_id
 from steps_record import CASES, record_path, run_steps
 
 
@@ -16,11 +15,6 @@ def test_first_steps_match_the_record(comm, path):
     record = np.load(record_path(path))
     state, dts = run_steps(comm, path)
     assert np.allclose(dts, record["dt"], rtol=1e-9, atol=0.0)
-    k = np.searchsorted(record["ids"], state["ids"])
-    assert global_sum(comm, len(k)) == len(record["ids"])
-    assert np.array_equal(record["ids"][np.minimum(k, len(record["ids"]) - 1)], state["ids"])
-    assert np.array_equal(record["kind"][k], state["kind"])
-    for name in ("x", "v", "p"):
-        size = max(float(np.abs(record[name]).max()), 1.0)
-        error = global_max(comm, np.abs(state[name] - record[name][k]), empty=0.0)
-        assert error <= 1e-6 * size, f"{name}: {error:.3e} against {size:.3e}"
+    names = ("x", "v", "p", "kind")
+    assert_same_per_id(comm, state["ids"], {n: state[n] for n in names}, record["ids"],
+                       {n: record[n] for n in names}, tolerance=1e-6)
