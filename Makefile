@@ -16,7 +16,7 @@ DEBS := python3-petsc4py python3-mpi4py openmpi-bin python3-h5py-mpi python3-mes
 STAMP := $(VENV)/.installed
 SOURCES := setup.py $(wildcard src/*.c src/*.h src/*.pyx)
 
-.PHONY: install demo test bench validate clean
+.PHONY: install demo test bench validate clean check-paraview paraview-debs
 
 install: $(STAMP)
 
@@ -49,6 +49,31 @@ bench: install
 
 validate: install
 	$(PY) scripts/validate.py --output out/validation
+
+# ParaView on the demo's run (the demo first if it has not run), apart from `make install` and
+# `make test`: paraview is 430 MB installed, 176 Debian packages with what it pulls in. pvbatch
+# opens particles.xdmf, checks every time step and field against the snapshots and renders the
+# particles by pressure into PNGs; xvfb-run gives it the X display Debian's ParaView renders to.
+# `make check-paraview PV_RUN=out/drop_circle PV_PNG=out/drop_circle/paraview.png` checks another
+# run (which must exist); XVFB_RUN="xvfb-run -a -e xvfb.log" keeps Xvfb's own messages.
+PV_DEBS := paraview xvfb
+PV_RUN ?= out/demo/dam_break
+PV_PNG ?= out/demo/paraview.png
+XVFB_RUN ?= xvfb-run -a
+
+paraview-debs:
+	@missing=$$(for p in $(PV_DEBS); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages: $$missing"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+	fi
+
+out/demo/dam_break/particles.xdmf:
+	$(MAKE) --no-print-directory demo
+
+check-paraview: paraview-debs $(PV_RUN)/particles.xdmf
+	$(XVFB_RUN) pvbatch scripts/check_paraview.py $(PV_RUN)/particles.xdmf \
+	  --png $(PV_PNG) --first-png $(PV_PNG:.png=_first.png)
 
 clean:
 	rm -rf build out $(VENV) fpm_petsc/kernels/_compiled*.so src/_compiled.c *.egg-info
