@@ -89,9 +89,7 @@ def _distance_inside(body, x):
     edges = list(zip(vertices, np.roll(vertices, -1, axis=0)))
     distance = np.full(len(x), np.inf)
     for a, b in edges:
-        edge = b - a
-        t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
-        distance = np.minimum(distance, np.linalg.norm(x - (a + t[:, None] * edge), axis=1))
+        distance = np.minimum(distance, np.linalg.norm(x - segment_foot(x, a, b), axis=1))
     if body.shape == "polygon":
         inside = _winding_inside(vertices, x)
     else:  # boxes and regular polygons are convex: left of every edge
@@ -99,6 +97,13 @@ def _distance_inside(body, x):
         for a, b in edges:
             inside &= (b[0] - a[0]) * (x[:, 1] - a[1]) - (b[1] - a[1]) * (x[:, 0] - a[0]) >= 0
     return np.where(inside, distance, -distance)
+
+
+def segment_foot(x, a, b):
+    """The point of the segment from a to b nearest to each point x (n, 2)."""
+    edge = b - a
+    t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
+    return a + t[:, None] * edge
 
 
 def _winding_inside(vertices, x):
@@ -228,8 +233,7 @@ def nearest_wall(walls, x):
         line = np.array(wall.polyline, dtype=np.float64)
         for a, b in zip(line[:-1], line[1:]):
             edge = b - a
-            t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
-            foot = a + t[:, None] * edge
+            foot = segment_foot(x, a, b)
             distance = np.linalg.norm(x - foot, axis=1)
             outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
             closer = distance < nearest - 1e-12

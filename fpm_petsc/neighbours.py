@@ -27,6 +27,10 @@ class Neighbours:
         """The owned particle (row) of every entry of idx."""
         return np.repeat(np.arange(self.n_rows), self.counts())
 
+    def count_marked(self, marked):
+        """How many neighbours of each owned particle are marked in the local mask `marked`."""
+        return np.bincount(self.rows(), weights=marked[self.idx], minlength=self.n_rows)
+
     def subset(self, keep):
         """The lists with only the entries where `keep` (a mask over idx) is True."""
         rows = self.rows()[keep]

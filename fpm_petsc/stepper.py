@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import FLUID
-from .kernels.taylor import weight
+from .kernels.taylor import linear_fit
 from .parallel import RCB, first_given, global_count, migrate, needs_rebalance
 from .pressure import PoissonSystem
 from .view import LocalView
@@ -306,17 +306,14 @@ def _zero_rows(ops, neighbours, rows):
 
 
 def _linear_fallback(ops, view, rows, ph):
-    """Replace the rows' gradient by a weighted linear fit and drop their Laplacian."""
+    """Replace the rows' gradient by a weighted linear fit (none where even that is degenerate)
+    and drop their Laplacian."""
     nbrs = view.neighbours
     for i, entries, diag in _row_slices(nbrs, rows):
         j = nbrs.idx[nbrs.ptr[i]:nbrs.ptr[i + 1]]
-        d = (view.x[j] - view.x[i]) / ph.h
-        w = weight((d * d).sum(axis=1), ph.alpha)
-        a = (d * w[:, None]).T @ d / max(w.sum(), 1e-300)
-        ev = np.linalg.eigvalsh(a) if len(j) else np.zeros(2)
-        coef = np.zeros((len(j), 2))
-        if len(j) and ev[0] > ph.fallback_eigenvalue:
-            coef = (w[:, None] * d) @ np.linalg.inv(a) / (w.sum() * ph.h)
+        fit = linear_fit((view.x[j] - view.x[i]) / ph.h, ph.alpha, ph.fallback_eigenvalue,
+                         constant=False)
+        coef = np.zeros((len(j), 2)) if fit is None else fit.T / ph.h
         for axis, m in enumerate(ops.gradient):
             m.data[entries] = coef[:, axis]
             m.data[diag] = -coef[:, axis].sum()

@@ -64,8 +64,7 @@ class LocalView:
 
     def count_neighbours(self, local_mask):
         """How many neighbours of each owned particle are marked in the local mask."""
-        nbrs = self.neighbours
-        return np.bincount(nbrs.rows(), weights=local_mask[nbrs.idx], minlength=nbrs.n_rows)
+        return self.neighbours.count_marked(local_mask)
 
     def fluid_weights(self, h, alpha):
         """(row, weight, row total) of the neighbour entries, the weight w(r) for fluid
@@ -101,8 +100,7 @@ class LocalView:
         (the stencils' min_eig where every neighbour is fluid) is below `weak` are not good."""
         if self._fluid_fit is None:
             nbrs = self.neighbours
-            others = np.bincount(nbrs.rows(), weights=~self.fluid_l[nbrs.idx],
-                                 minlength=nbrs.n_rows) > 0
+            others = self.count_neighbours(~self.fluid_l) > 0
             good = stencil_quality >= weak
             if others.any():  # the quality of the fluid part of the mixed neighbourhoods
                 mixed = self.fluid_neighbours(others)

@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import FLUID, nearest_wall
-from ..kernels.taylor import weight
+from ..kernels.taylor import linear_fit, weight
 from ..parallel import gathered, global_count
 from ..surface import SURFACE_TOLERANCE, beyond_surface
 from .base import Part
@@ -231,13 +231,12 @@ def _interpolate(points, x_l, fluid_l, v_l, p_l, physics):
     for k, point in enumerate(points):
         near = fluid[tree.query_ball_point(point, physics.h)]
         d = (x_l[near] - point) / physics.h
-        w = weight((d * d).sum(axis=1), physics.alpha)
-        m = np.column_stack([np.ones(len(near)), d])
-        a = m.T @ (w[:, None] * m)
         values = np.column_stack([v_l[near], p_l[near]])
-        if len(near) >= 3 and np.linalg.cond(a) < 1e8:
-            fit = np.linalg.solve(a, m.T @ (w[:, None] * values))[0]
+        fit = linear_fit(d, physics.alpha, physics.fallback_eigenvalue)
+        if fit is not None:
+            value = fit[0] @ values
         else:
-            fit = (w @ values) / max(w.sum(), 1e-300) if len(near) else np.zeros(3)
-        v[k], p[k] = fit[:2], fit[2]
+            w = weight((d * d).sum(axis=1), physics.alpha)
+            value = (w @ values) / max(w.sum(), 1e-300) if len(near) else np.zeros(3)
+        v[k], p[k] = value[:2], value[2]
     return v, p
