@@ -43,6 +43,8 @@ test: install
 	$(PY) $(PYTEST)
 	@echo "== tests on 2 ranks"
 	timeout 900 $(MPIRUN) $(PY) $(PYTEST) -m "not serial"
+	@echo "== parallel tests on 3 ranks"
+	timeout 900 mpirun -n 3 --oversubscribe $(PY) $(PYTEST) -m "parallel and not serial"
 
 bench: install
 	$(PY) scripts/bench_pressure.py --output out/bench

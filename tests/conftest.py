@@ -13,8 +13,13 @@ import pytest
 from mpi4py import MPI
 
 
+@pytest.hookimpl(tryfirst=True)  # before -m selects by marker
 def pytest_collection_modifyitems(config, items):
-    """On one rank, a test that compares all ranks with one rank could not fail: deselect it."""
+    """Tests that compare all ranks with one rank are parallel tests; on one rank they could not
+    fail: deselect them."""
+    for item in items:
+        if item.get_closest_marker("ranks_compared"):
+            item.add_marker(pytest.mark.parallel)
     if MPI.COMM_WORLD.size > 1:
         return
     compared = [item for item in items if item.get_closest_marker("ranks_compared")]
@@ -45,6 +50,8 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "serial: runs only in the serial pass (subprocesses)")
     config.addinivalue_line("markers", "ranks_compared: compares all ranks with one rank, so "
                                        "it runs only on several ranks (deselected on one)")
+    config.addinivalue_line("markers", "parallel: about parallel results; make test also runs "
+                                       "these on 3 ranks")
     world = MPI.COMM_WORLD
     if world.size > 1 and not config.option.basetemp:
         # One temporary tree per rank: ranks cleaning a shared one race each other.

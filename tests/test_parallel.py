@@ -1,5 +1,6 @@
 """Decomposition, migration and ghosts on any number of ranks."""
 import numpy as np
+import pytest
 from mpi4py import MPI
 
 from fpm_petsc.kernels import reference
@@ -7,6 +8,8 @@ from fpm_petsc.seeding import index_share
 from fpm_petsc.parallel import RCB, Halo, global_max, global_min, global_sum, migrate, needs_rebalance
 
 from clouds import distributed_random_cloud, random_points
+
+pytestmark = pytest.mark.parallel
 
 
 def _each_id_once(comm, ids, n):
@@ -66,7 +69,17 @@ def test_ghosts_are_exactly_the_particles_within_h(comm):
     ok &= np.array_equal(owner_global["g"] - halo.offset, owner_global["i"])
     assert comm.allreduce(bool(ok), op=MPI.LAND)
     assert global_sum(comm, halo.n_ghost) > 0 or comm.size == 1
+    if comm.size >= 3:  # some rank's ghosts come from a rank beyond its sibling in the tree
+        assert comm.allreduce(bool(set(halo.ghost_rank.tolist()) - _siblings(rcb, comm.rank)),
+                              op=MPI.LOR)
     halo.destroy()
+
+
+def _siblings(rcb, rank):
+    """The ranks under the parent of `rank`'s leaf in the RCB tree, `rank` itself excluded."""
+    leaf = int(np.flatnonzero((rcb.left < 0) & (rcb.lo == rank))[0])
+    parent = int(np.flatnonzero((rcb.left == leaf) | (rcb.right == leaf))[0])
+    return set(range(rcb.lo[parent], rcb.hi[parent])) - {rank}
 
 
 def test_reductions_on_a_rank_without_particles(comm):

@@ -10,6 +10,8 @@ from fpm_petsc.pressure import make_solver
 
 from compare import assert_same_per_id
 
+pytestmark = pytest.mark.parallel
+
 RESOLUTIONS = {"square": (17, 25, 33), "disk": (21, 31, 41)}
 
 

@@ -9,6 +9,8 @@ import pytest
 from compare import assert_same_per_id
 from steps_record import CASES, record_path, run_steps
 
+pytestmark = pytest.mark.parallel
+
 
 @pytest.mark.parametrize("path", CASES, ids=os.path.basename)
 def test_first_steps_match_the_record(comm, path):

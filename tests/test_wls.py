@@ -9,6 +9,8 @@ from fpm_petsc.wls import DegenerateStencilError, derivative_stencils, fit_value
 
 from clouds import distributed_random_cloud
 
+pytestmark = pytest.mark.parallel
+
 # q(x, y) = 1 + 2x - 3y + 0.7x^2 - 1.3xy + 2.1y^2 and its derivatives.
 def _quadratic(x):
     return 1 + 2 * x[:, 0] - 3 * x[:, 1] + 0.7 * x[:, 0] ** 2 - 1.3 * x[:, 0] * x[:, 1] \
