@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .domain import Domain, image_shifts
 from .expressions import Expression, ExpressionError
 from .scene import SceneError
 from .seeding import hashed_uniform, index_share
@@ -44,21 +45,6 @@ class Particles:
 
 
 
-def _polygon(body):
-    """Vertices (counter-clockwise) of a polygonal body, or None for box and disk."""
-    p = body.params
-    if body.shape == "polygon":
-        return np.array(p["vertices"], dtype=np.float64)
-    if body.shape == "regular_polygon":
-        angle = np.radians(p["rotation"]) + 2 * np.pi * np.arange(p["sides"]) / p["sides"]
-        return np.array(p["center"]) + p["circumradius"] * np.stack([np.cos(angle),
-                                                                     np.sin(angle)], axis=1)
-    if body.shape == "box":
-        (x0, y0), (x1, y1) = p["min"], p["max"]
-        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-    return None
-
-
 def _outline_points(body, dx):
     """(points, outward unit normals) along the body's outline at about the spacing (vertices
     included, with the normal halfway between their edges')."""
@@ -67,7 +53,7 @@ def _outline_points(body, dx):
         angle = 2 * np.pi * np.arange(n) / n
         radial = np.stack([np.cos(angle), np.sin(angle)], axis=1)
         return np.array(body.params["center"]) + body.params["radius"] * radial, radial
-    vertices = _polygon(body)
+    vertices = body.polygon()
     points, normals = [], []
     edges = np.roll(vertices, -1, axis=0) - vertices
     outward = np.stack([edges[:, 1], -edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]
@@ -85,7 +71,7 @@ def _distance_inside(body, x):
     """Signed distance of points to the body's outline: > 0 inside."""
     if body.shape == "disk":
         return body.params["radius"] - np.linalg.norm(x - np.array(body.params["center"]), axis=1)
-    vertices = _polygon(body)
+    vertices = body.polygon()
     edges = list(zip(vertices, np.roll(vertices, -1, axis=0)))
     distance = np.full(len(x), np.inf)
     for a, b in edges:
@@ -116,27 +102,23 @@ def _winding_inside(vertices, x):
     return inside
 
 
-def _bounding_box(body):
-    if body.shape == "disk":
-        c, r = np.array(body.params["center"]), body.params["radius"]
-        return c - r, c + r
-    vertices = _polygon(body)
-    return vertices.min(axis=0), vertices.max(axis=0)
-
-
-def body_candidates(body, dx):
+def body_candidates(body, dx, spans=(False, False)):
     """(count, generator): the body's candidate count and a function index -> (x, keep) that
-    places candidates; the same on every rank."""
-    lo, hi = _bounding_box(body)
+    places candidates; the same on every rank. A box that `spans` a periodic direction (a bool
+    per axis) has no particle on its sides there: its rows sit at the middles of the period's
+    cells, lo + (i + 1/2) L / n, so that the lattice runs on across the seam."""
+    lo, hi = body.extent()
     if body.shape == "box":
         n = np.maximum(1, np.round((hi - lo) / dx).astype(np.int64))
         step = (hi - lo) / n
-        count = int((n[0] + 1) * (n[1] + 1))
+        spans = np.asarray(spans, dtype=bool)
+        rows = n + ~spans  # points per axis: n + 1 from side to side, n across a period
+        count = int(rows[0] * rows[1])
 
         def place(k, layout, jitter, seed, outline_jitter=0.0):
-            i, j = k % (n[0] + 1), k // (n[0] + 1)
-            x = lo + np.stack([i, j], axis=1) * step
-            inner = (i > 0) & (i < n[0]) & (j > 0) & (j < n[1])
+            index = np.stack([k % rows[0], k // rows[0]], axis=1)
+            x = lo + (index + 0.5 * spans) * step
+            inner = (((index > 0) & (index < n)) | spans).all(axis=1)
             x[inner] += _shift(k[inner], layout, jitter, seed, step)
             return x, np.ones(len(k), dtype=bool)
 
@@ -170,8 +152,10 @@ def _shift(k, layout, jitter, seed, step):
     return amplitude * step * (2 * u - 1)
 
 
-def wall_points(wall, dx):
-    """(positions, outward unit normals) of the particles along a wall (or boundary) polyline."""
+def wall_points(wall, dx, domain=None):
+    """(positions, outward unit normals) of the particles along a wall (or boundary) polyline;
+    one that ends one period from its start in a periodic `domain` (a channel's wall across the
+    box) is closed across the seam: its last point is its first one's image."""
     line = np.array(wall.polyline, dtype=np.float64)
     points, normals = [], []
     for s, (a, b) in enumerate(zip(line[:-1], line[1:])):
@@ -183,7 +167,8 @@ def wall_points(wall, dx):
         normals.append(np.tile([tangent[1], -tangent[0]], (len(t), 1)))
     points, normals = np.concatenate(points), np.concatenate(normals)
     # At an interior vertex the normal is the mean of its two segments' normals.
-    closed = np.allclose(line[0], line[-1])
+    closed = np.allclose(line[0], line[-1]) or domain is not None and \
+        np.allclose(domain.nearest_image(line[-1] - line[0]), 0.0)
     starts = np.cumsum([0] + [max(1, int(round(np.linalg.norm(b - a) / dx)))
                               for a, b in zip(line[:-1], line[1:])])
     for s in range(1, len(line) - 1):
@@ -222,24 +207,27 @@ def closed_loops(lines, tolerance=1e-9):
     return loops
 
 
-def nearest_wall(walls, x):
+def nearest_wall(walls, x, domain=None):
     """(side, distance, normal) of each point's nearest wall segment: the signed distance
     behind it (> 0 means behind the wall, outside the fluid), the distance to it and its outward
-    unit normal; -inf, inf and 0 where there are no walls."""
+    unit normal; -inf, inf and 0 where there are no walls. In a periodic `domain` the nearest
+    of the walls' periodic images counts."""
     side = np.full(len(x), -np.inf)
     nearest = np.full(len(x), np.inf)
     normal = np.zeros_like(x)
-    for wall in walls:
-        line = np.array(wall.polyline, dtype=np.float64)
-        for a, b in zip(line[:-1], line[1:]):
-            edge = b - a
-            foot = segment_foot(x, a, b)
-            distance = np.linalg.norm(x - foot, axis=1)
-            outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
-            closer = distance < nearest - 1e-12
-            side = np.where(closer, (x - foot) @ outward, side)
-            normal[closer] = outward
-            nearest = np.minimum(nearest, distance)
+    for shift in image_shifts(domain, x.shape[1]):
+        y = x + shift  # the point's image: the wall's image at -shift
+        for wall in walls:
+            line = np.array(wall.polyline, dtype=np.float64)
+            for a, b in zip(line[:-1], line[1:]):
+                edge = b - a
+                foot = segment_foot(y, a, b)
+                distance = np.linalg.norm(y - foot, axis=1)
+                outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
+                closer = distance < nearest - 1e-12
+                side = np.where(closer, (y - foot) @ outward, side)
+                normal[closer] = outward
+                nearest = np.minimum(nearest, distance)
     return side, nearest, normal
 
 
@@ -252,23 +240,28 @@ def initial_particles(scene, rank=0, size=1):
     settings = scene.particles
     dx = settings["spacing"]
     p0 = scene.fluid["ambient_pressure"]
+    domain = Domain.from_scene(scene)
     parts, offset = [], 0
     for b, body in enumerate(scene.bodies):
-        count, place = body_candidates(body, dx)
+        count, place = body_candidates(body, dx, periodic_spans(body, domain))
         k = index_share(count, rank, size)
         x, keep = place(k, settings["layout"], settings["jitter"], settings["seed"] + offset,
                         settings["outline_jitter"])
         if scene.walls or scene.boundaries:
-            _, near, _ = nearest_wall(scene.walls + scene.boundaries, x)
+            _, near, _ = nearest_wall(scene.walls + scene.boundaries, x, domain)
             keep &= near >= 0.9 * dx
         x, k = x[keep], k[keep]
+        if domain is not None:
+            x = domain.wrap(x)
         v, p = _initial_fields(scene, b, x)
         parts.append(Particles(x=x, v=v, p=p,
                                kind=np.full(len(x), FLUID, np.int8), normal=np.zeros_like(x),
                                ids=offset + k))
         offset += count
     for wall in scene.walls:
-        points, normals = wall_points(wall, dx)
+        points, normals = wall_points(wall, dx, domain)
+        if domain is not None:
+            points = domain.wrap(points)
         k = index_share(len(points), rank, size)
         parts.append(Particles(x=points[k], v=np.zeros((len(k), 2)), p=np.full(len(k), p0),
                                kind=np.full(len(k), WALL, np.int8), normal=normals[k],
@@ -333,19 +326,30 @@ def boundary_points(boundary, walls, dx):
 def body_id_starts(scene):
     """The first permanent id of each fluid body, and the end of the last one: body b owns the
     ids in [starts[b], starts[b + 1])."""
-    counts = [body_candidates(body, scene.particles["spacing"])[0] for body in scene.bodies]
+    domain = Domain.from_scene(scene)
+    counts = [body_candidates(body, scene.particles["spacing"], periodic_spans(body, domain))[0]
+              for body in scene.bodies]
     return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
+def periodic_spans(body, domain):
+    """Per axis: whether the body is a box across the whole period of a periodic direction."""
+    if domain is None:
+        return (False, False)
+    return body.spans(domain.lo, domain.hi, domain.periodic)
 
 
 def wall_id_starts(scene):
     """The first permanent id of each wall, and the end of the last one: wall w owns the ids in
     [starts[w], starts[w + 1]) (wall particles are never made or removed)."""
-    counts = [len(wall_points(wall, scene.particles["spacing"])[0]) for wall in scene.walls]
+    domain = Domain.from_scene(scene)
+    counts = [len(wall_points(wall, scene.particles["spacing"], domain)[0])
+              for wall in scene.walls]
     return body_id_starts(scene)[-1] + np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
 
 def _centroid(body):
     if body.shape == "disk":
         return np.array(body.params["center"])
-    vertices = _polygon(body)
+    vertices = body.polygon()
     return vertices.mean(axis=0)

@@ -1,6 +1,9 @@
-"""The settings every part of the step shares: the fluid's density and ambient pressure, and
-the discretisation (spacing, smoothing length, weight, the stencils' fallback threshold)."""
+"""The settings every part of the step shares: the fluid's density and ambient pressure, the
+discretisation (spacing, smoothing length, weight, the stencils' fallback threshold) and the
+periodic box, if any."""
 from dataclasses import dataclass
+
+from .domain import Domain
 
 
 @dataclass(frozen=True)
@@ -11,10 +14,12 @@ class Physics:
     spacing: float
     alpha: float
     fallback_eigenvalue: float  # below it a stencil falls back to a linear gradient
+    domain: Domain = None  # the periodic box ([domain]); None: no direction is periodic
 
     @classmethod
     def from_scene(cls, scene):
         f, p = scene.fluid, scene.particles
         return cls(rho=f["density"], p0=f["ambient_pressure"], h=p["smoothing_length"],
                    spacing=p["spacing"], alpha=p["alpha"],
-                   fallback_eigenvalue=p["fallback_eigenvalue"])
+                   fallback_eigenvalue=p["fallback_eigenvalue"],
+                   domain=Domain.from_scene(scene))

@@ -118,12 +118,21 @@ SECTIONS = {
         _f("merge_distance", "float", 0.3, low=0.0, high=0.5,
            help="fluid pairs closer than this many spacings merge (0: never)"),
     ],
+    "domain": [
+        _f("periodic", "str_list", (), help='directions in which the domain is periodic: '
+                                            '"x", "y" or both'),
+        _f("min", "vector", None, help="the periodic box's lower corner (with periodic)"),
+        _f("max", "vector", None, help="the periodic box's upper corner (with periodic)"),
+    ],
     "checkpoint": [
         _f("every_steps", "int", None, low=1),
         _f("every_minutes", "float", None, low=0.0, low_open=True),
         _f("keep", "int", 3, low=1),
     ],
 }
+
+PERIODIC_AXES = ("x", "y")
+PERIOD_IN_H = 4.0  # the shortest period, in smoothing lengths
 
 SNAPSHOT_FIELDS = ("velocity", "pressure", "free_surface", "normal", "curvature")
 
@@ -161,6 +170,39 @@ class Body:
     params: dict
     pressure: object = None
 
+    def polygon(self):
+        """Vertices (counter-clockwise) of a polygonal body or a box, None for a disk."""
+        p = self.params
+        if self.shape == "polygon":
+            return np.array(p["vertices"], dtype=np.float64)
+        if self.shape == "regular_polygon":
+            angle = np.radians(p["rotation"]) + 2 * np.pi * np.arange(p["sides"]) / p["sides"]
+            return np.array(p["center"]) + p["circumradius"] * np.stack([np.cos(angle),
+                                                                         np.sin(angle)], axis=1)
+        if self.shape == "box":
+            (x0, y0), (x1, y1) = p["min"], p["max"]
+            return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        return None
+
+    def extent(self):
+        """(lower, upper) corners of the body's bounding box."""
+        if self.shape == "disk":
+            c, r = np.array(self.params["center"]), self.params["radius"]
+            return c - r, c + r
+        vertices = self.polygon()
+        return vertices.min(axis=0), vertices.max(axis=0)
+
+    def spans(self, lo, hi, periodic):
+        """Per axis: whether the body is a box from lo to hi (to 1e-9 of hi - lo) in a
+        periodic direction (periodic: a bool per axis)."""
+        if self.shape != "box":
+            return tuple(False for _ in periodic)
+        low, high = self.extent()
+        tolerance = 1e-9 * (np.asarray(hi) - np.asarray(lo))
+        return tuple(bool(p and abs(low[a] - lo[a]) <= tolerance[a]
+                          and abs(high[a] - hi[a]) <= tolerance[a])
+                     for a, p in enumerate(periodic))
+
     def expressions(self):
         """(field, Expression) of the fields given as expressions, e.g. ("velocity[1]", ...)."""
         fields = [(f"velocity[{k}]", v) for k, v in enumerate(self.velocity)]
@@ -195,6 +237,7 @@ class Scene:
     output: dict
     checkpoint: dict
     management: dict
+    domain: dict
     bodies: tuple = field(default_factory=tuple)
     walls: tuple = field(default_factory=tuple)
     boundaries: tuple = field(default_factory=tuple)
@@ -391,6 +434,7 @@ def parse(text, path="<scene>"):
         raise SceneError(path, "pressure.relaxation",
                          f"{pressure['relaxation']:g} > 1 needs sweep = \"gauss-seidel\" (Jacobi "
                          "sweeps diverge over-relaxed)")
+    _check_domain(path, sections["domain"], bodies, walls, boundaries, particles)
     if sections["output"]["directory"] is None:
         sections["output"]["directory"] = os.path.join("out", sections["scene"]["name"])
     if sections["output"]["every"] is None:
@@ -398,6 +442,70 @@ def parse(text, path="<scene>"):
     frozen = {name: MappingProxyType(values) for name, values in sections.items()}
     return Scene(path=path, bodies=tuple(bodies), walls=tuple(walls), boundaries=tuple(boundaries),
                  **frozen)
+
+
+def _check_domain(path, domain, bodies, walls, boundaries, particles):
+    """[domain]: known, distinct directions; min and max with periodic (and only then), min
+    below max; each period at least PERIOD_IN_H smoothing lengths; no open boundary; the
+    bodies and walls inside the box (_check_inside_domain)."""
+    axes = domain["periodic"]
+    for name in axes:
+        if name not in PERIODIC_AXES or axes.count(name) > 1:
+            raise SceneError(path, "domain.periodic", f"must list distinct directions among "
+                                                      f"'x', 'y', not {list(axes)!r}")
+    given = [k for k in ("min", "max") if domain[k] is not None]
+    if not axes:
+        if given:
+            raise SceneError(path, f"domain.{given[0]}", "has no use without domain.periodic")
+        return
+    for k in ("min", "max"):
+        if domain[k] is None:
+            raise SceneError(path, f"domain.{k}", "is required with domain.periodic")
+    lo, hi = np.array(domain["min"]), np.array(domain["max"])
+    if not (lo < hi).all():
+        raise SceneError(path, "domain.max", "must exceed domain.min in every direction")
+    h = particles["smoothing_length"]
+    periodic = [PERIODIC_AXES.index(name) for name in axes]
+    for a in periodic:
+        if hi[a] - lo[a] < PERIOD_IN_H * h:
+            raise SceneError(path, "domain.max", f"the period {hi[a] - lo[a]:g} in "
+                             f"{PERIODIC_AXES[a]} is below {PERIOD_IN_H:g} smoothing lengths "
+                             f"({PERIOD_IN_H * h:g}): a neighbourhood would hold a particle's "
+                             "periodic images")
+    if boundaries:
+        raise SceneError(path, "boundary[0]", "inflow and outflow boundaries are not supported "
+                                              "in a periodic domain")
+    _check_inside_domain(path, lo, hi, periodic, bodies, walls, particles["spacing"])
+
+
+def _check_inside_domain(path, lo, hi, periodic, bodies, walls, spacing):
+    """Bodies and walls within [lo, hi] (to 1e-9 of the period) in the periodic directions; a
+    box body from one side to the other of a periodic direction spans a whole number of
+    spacings (its rows sit at the middles of the period's cells)."""
+    tolerance = 1e-9 * (hi - lo)
+    for k, body in enumerate(bodies):
+        low, high = body.extent()
+        out = [a for a in periodic if low[a] < lo[a] - tolerance[a]
+               or high[a] > hi[a] + tolerance[a]]
+        if out:
+            a = out[0]
+            raise SceneError(path, f"body[{k}]", f"reaches outside the periodic domain in "
+                                                 f"{PERIODIC_AXES[a]} ([{low[a]:g}, {high[a]:g}] "
+                                                 f"beyond [{lo[a]:g}, {hi[a]:g}])")
+        spans = body.spans(lo, hi, [a in periodic for a in range(len(lo))])
+        for a in periodic:
+            cells = (hi[a] - lo[a]) / spacing
+            if spans[a] and abs(cells - round(cells)) > 1e-9 * cells:
+                raise SceneError(path, f"body[{k}]", f"spans the periodic {PERIODIC_AXES[a]} "
+                                 f"direction, whose period {hi[a] - lo[a]:g} is not a whole "
+                                 f"number of spacings ({cells:.6g} of {spacing:g})")
+    for k, wall in enumerate(walls):
+        line = np.array(wall.polyline)
+        out = [a for a in periodic if (line[:, a] < lo[a] - tolerance[a]).any()
+               or (line[:, a] > hi[a] + tolerance[a]).any()]
+        if out:
+            raise SceneError(path, f"wall[{k}].polyline", f"reaches outside the periodic domain "
+                                                          f"in {PERIODIC_AXES[out[0]]}")
 
 
 def load(path):

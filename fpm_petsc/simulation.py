@@ -41,7 +41,7 @@ class Simulation:
             self.state, rcb = initial_state(comm, scene)
         else:
             self.state, rcb, meta = restart_state(comm, restart)
-        self.physics, self.parts = step_parts(comm, scene, self.state)
+        self.physics, self.parts = step_parts(comm, scene, self.state, rcb)
         self.effects = effect_names(self.parts)
         self.timers = StageTimers()
         self.stepper = Stepper(comm, self.physics, self.parts, self._solver(), rcb, self.timers)

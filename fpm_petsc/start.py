@@ -3,14 +3,18 @@ parts of the step the scene calls for, and the checks that stop a bad scene befo
 step."""
 import numpy as np
 
+from .domain import Domain
 from .effects import Setup, parts_for
+from .effects.free_surface import WALL_MARGIN
 from .geometry import FLUID, _winding_inside, body_id_starts, closed_loops, initial_particles
 from .geometry import nearest_wall
 from .io.checkpoint import read_checkpoint
-from .parallel import RCB, first_given, global_all, global_count, global_max, migrate
+from .parallel import RCB, first_given, global_all, global_any, global_count, global_max, migrate
 from .physics import Physics
 from .scene import SceneError
 from .state import STATE_FIELDS, State
+from .surface import detect
+from .view import LocalView
 
 
 def initial_state(comm, scene):
@@ -44,16 +48,22 @@ def restart_state(comm, path):
     return state, rcb, meta
 
 
-def step_parts(comm, scene, state):
+def step_parts(comm, scene, state, decomposition):
     """The parts of the step that the scene calls for; the free surface only where some fluid
-    is not enclosed by walls and boundaries joined into closed loops (collective)."""
+    is not enclosed (collective)."""
     physics = Physics.from_scene(scene)
     setup = Setup(comm=comm, state=state, physics=physics, body_starts=body_id_starts(scene),
-                  enclosed=_enclosed(comm, scene, state))
+                  enclosed=_enclosed(comm, scene, state, decomposition, physics))
     return physics, parts_for(scene, setup)
 
 
-def _enclosed(comm, scene, state):
+def _enclosed(comm, scene, state, decomposition, physics):
+    """Whether no fluid can have a free surface: walls and boundaries joined into closed loops
+    enclose all fluid, or, in a periodic domain, the empty-circle test finds no fluid particle
+    of the first state on the free surface (with the periodic images and the walls: a box
+    filled across its periods, a channel between walls)."""
+    if physics.domain is not None:
+        return not _on_free_surface(comm, scene, state, decomposition, physics)
     closed = closed_loops([w.polyline for w in scene.walls + scene.boundaries])
     if not closed:
         return False
@@ -64,13 +74,26 @@ def _enclosed(comm, scene, state):
     return global_all(comm, inside.all())
 
 
+def _on_free_surface(comm, scene, state, decomposition, physics):
+    """True on every rank when the free-surface test finds a fluid particle of `state` on the
+    free surface (collective)."""
+    beta = scene.particles["surface_circle"]
+    view = LocalView.build(comm, decomposition, state, physics.h, 2 * beta * physics.h,
+                           physics.domain)
+    rows = np.flatnonzero(state["kind"] == FLUID)
+    flags = detect(view.x, rows, view.fluid_l, ~view.fluid_l, view.normal, beta * physics.h,
+                   wall_margin=WALL_MARGIN * physics.spacing)
+    view.destroy()
+    return global_any(comm, flags.any())
+
+
 def _check_bodies(comm, scene, arrays):
     fluid = arrays["kind"] == FLUID
     if global_count(comm, fluid) == 0:
         raise SceneError(scene.path, "body", "the bodies hold no fluid particle (all lie within "
                                              "0.9 spacings of a wall, or are too small)")
     if scene.walls:
-        behind, _, _ = nearest_wall(scene.walls, arrays["x"][fluid])
+        behind, _, _ = nearest_wall(scene.walls, arrays["x"][fluid], Domain.from_scene(scene))
         worst = global_max(comm, behind, empty=-np.inf)
         if worst > 0:
             raise SceneError(scene.path, "body", f"fluid lies behind a wall (up to {worst:.3g} "

@@ -122,7 +122,7 @@ class Stepper:
             self._distribute(state)
         with self.timers("neighbours"):
             view = LocalView.build(self.comm, self._decomposition, state, self.physics.h,
-                                   self.halo_width)
+                                   self.halo_width, self.physics.domain)
         self._each("shape", state, view)
         inactive = [mask for mask in self._each("inactive", state, view) if mask is not None]
         if inactive:
@@ -155,7 +155,7 @@ class Stepper:
         degenerate one (in rank order) as a sentence, or None; the parts see the operators
         (collective)."""
         view = LocalView.build(self.comm, self._decomposition, state, self.physics.h,
-                               self.halo_width)
+                               self.halo_width, self.physics.domain)
         try:
             ops = derivative_stencils(view.x, view.neighbours, self.physics.h,
                                       alpha=self.physics.alpha, ids=state["ids"],
@@ -190,7 +190,8 @@ class Stepper:
         """Solve Lap p = rho div v* / dt with the rows the parts set: Neumann rows
         dp/dn = (rho / dt) (v* - v_b) . n = rho a . n (a the body force), Dirichlet rows with
         their values (p0 by default); the rows of inactive particles are decoupled identity
-        rows (collective)."""
+        rows. Without a Dirichlet row among the active ones (a periodic box without free
+        surface) the pressure is pinned: mean zero over the active rows (collective)."""
         ph, state, view = self.physics, flow.state, flow.view
         v_div_l = flow.divergence_velocity_l()
         conditions = PressureConditions.interior(state.n, ph.p0)
@@ -200,7 +201,9 @@ class Stepper:
         rows = poisson_rows(view.x, view.neighbours, ph.h, conditions.row_kind, state["normal"],
                             alpha=ph.alpha)
         rhs = rows.rhs(source, ph.rho * flow.normal_acceleration, conditions.dirichlet)
-        system = PoissonSystem(coupling=rows.coupling, rhs=rhs, halo=view.halo)
+        fixed = global_count(self.comm, (conditions.row_kind == DIRICHLET) & view.active)
+        system = PoissonSystem(coupling=rows.coupling, rhs=rhs, halo=view.halo,
+                               floating=None if fixed else view.active.copy())
         self.solver.prepare(system)
         p, solve = self.solver.solve(system, state["p"])
         p[conditions.exact] = conditions.dirichlet[conditions.exact]

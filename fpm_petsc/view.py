@@ -32,10 +32,10 @@ class LocalView:
     _fluid_fit: "FluidFit" = None
 
     @classmethod
-    def build(cls, comm, decomposition, state, h, width):
+    def build(cls, comm, decomposition, state, h, width, domain=None):
         """The view of `state` with neighbours within h and ghosts within `width` >= h of an
-        owned particle (collective)."""
-        halo = Halo.build(comm, decomposition, state["x"], state["ids"], width)
+        owned particle, periodic images among them in a periodic `domain` (collective)."""
+        halo = Halo.build(comm, decomposition, state["x"], state["ids"], width, domain=domain)
         x_l = np.concatenate([state["x"], halo.ghost_x])
         kind_l = halo.extend(state["kind"])
         return cls(halo=halo, x=x_l, kind=kind_l, normal=halo.extend(state["normal"]),

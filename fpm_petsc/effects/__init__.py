@@ -12,13 +12,14 @@ from .gravity import Gravity
 from .inflow import Inflow
 from .management import Management
 from .outflow import Outflow
+from .periodic import Periodic
 from .surface_tension import SurfaceTension
 from .velocity_filter import VelocityFilter
 from .viscosity import Viscosity
 from .walls import Walls
 
-PARTS = (Inflow, Management, Walls, Outflow, FreeSurface, SurfaceTension, Viscosity, Gravity,
-         VelocityFilter)
+PARTS = (Inflow, Management, Walls, Outflow, Periodic, FreeSurface, SurfaceTension, Viscosity,
+         Gravity, VelocityFilter)
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,7 @@ class Walls(Part):
         if not len(fluid):
             return {}
         x, v = state["x"], state["v"]
-        behind, _, normal = nearest_wall(self.walls, x[fluid])
+        behind, _, normal = nearest_wall(self.walls, x[fluid], self.physics.domain)
         limit = -CLEARANCE * self.physics.spacing
         push = behind > limit
         if push.any():

@@ -90,10 +90,13 @@ class RCB:
             below = x[inner, self.axis[k]] < self.cut[k]
             node[inner] = np.where(below, self.left[k], self.right[k])
 
-    def boxes(self):
-        """(size, 2, dim) array of each rank's box [lower, upper]; outer faces are infinite."""
+    def boxes(self, domain=None):
+        """(size, 2, dim) array of each rank's box [lower, upper]; outer faces are infinite,
+        except in the periodic directions of `domain`, where they are the domain's faces."""
+        lower, upper = (np.full(self.dim, -np.inf), np.full(self.dim, np.inf)) \
+            if domain is None else domain.bounds(self.dim)
         out = np.empty((self.size, 2, self.dim))
-        stack = [(0, np.full(self.dim, -np.inf), np.full(self.dim, np.inf))]
+        stack = [(0, lower, upper)]
         while stack:
             k, lo, hi = stack.pop()
             if self.left[k] < 0:
@@ -105,12 +108,19 @@ class RCB:
             stack += [(self.left[k], lo, left_hi), (self.right[k], right_lo, hi)]
         return out
 
-    def neighbour_ranks(self, rank, h):
-        """Ranks other than `rank` whose boxes come within distance h of its box."""
-        boxes = self.boxes()
-        gap = np.maximum(0.0, np.maximum(boxes[:, 0] - boxes[rank, 1], boxes[rank, 0] - boxes[:, 1]))
-        near = np.sqrt((gap ** 2).sum(axis=1)) <= h
-        near[rank] = False
+    def neighbour_ranks(self, rank, h, shifts=None, domain=None):
+        """Ranks whose boxes come within distance h of the box of `rank` moved by one of the
+        image `shifts` (k, dim) (just the box itself by default); `rank` itself only for a
+        non-zero shift (its own periodic images)."""
+        boxes = self.boxes(domain)
+        shifts = np.zeros((1, self.dim)) if shifts is None else shifts
+        near = np.zeros(self.size, dtype=bool)
+        for s in shifts:
+            mine = boxes[rank] + s
+            gap = np.maximum(0.0, np.maximum(boxes[:, 0] - mine[1], mine[0] - boxes[:, 1]))
+            close = np.sqrt((gap ** 2).sum(axis=1)) <= h
+            close[rank] &= bool(np.any(s != 0))
+            near |= close
         return np.flatnonzero(near)
 
 

@@ -1,7 +1,9 @@
-"""Ghost particles: copies of the particles of nearby ranks that lie within h of an owned one.
+"""Ghost particles: copies of the particles of nearby ranks that lie within h of an owned one,
+and in a periodic domain the periodic images of every rank's particles (this one's too).
 
-Built once per step (after migration): each rank sends to each neighbouring rank (boxes within h)
-its particles within h of that rank's box; the receiver keeps those within h of one of its own.
+Built once per step (after migration): each rank sends to each neighbouring rank (boxes within h,
+under some image shift) its particles (their images) within h of that rank's box; the receiver
+keeps those within h of one of its own.
 Field values are then refreshed through a PETSc star forest (roots: owned particles, leaves:
 ghosts), as often as needed (the local pressure iteration does it every sweep).
 """
@@ -9,6 +11,7 @@ import numpy as np
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from ..domain import image_shifts
 from ..kernels import get as kernels
 from .reductions import owned_offset
 
@@ -19,8 +22,9 @@ class Halo:
     """The ghost layer of one rank and the exchange of owned values to it.
 
     ghost_x, ghost_ids, ghost_rank, ghost_index (position at the owner) and ghost_global
-    (the owner's global numbering) list the ghosts ordered by (rank, index). Owned particles
-    are numbered globally offset + 0 .. n_owned - 1.
+    (the owner's global numbering) list the ghosts ordered by (rank, image shift, index); a
+    periodic image carries its shifted position and its original's id, owner, index and global
+    number. Owned particles are numbered globally offset + 0 .. n_owned - 1.
     """
 
     def __init__(self, comm, n_owned, offset, n_global, ghost_x, ghost_ids, ghost_rank,
@@ -42,18 +46,22 @@ class Halo:
         self.ghost_global = self.exchange(self.offset + np.arange(self.n_owned, dtype=np.int64))
 
     @classmethod
-    def build(cls, comm, decomposition, x, ids, h, backend="compiled"):
-        """The halo of width h for the owned positions x and permanent ids (collective)."""
+    def build(cls, comm, decomposition, x, ids, h, domain=None, backend="compiled"):
+        """The halo of width h for the owned positions x and permanent ids (collective). In a
+        periodic `domain` the ghosts include the periodic images x + s (s: the domain's image
+        shifts) of the particles of every rank, this one's too, at the shifted positions with
+        the original's id and owner: a particle may be the ghost of several images."""
         x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1, decomposition.dim)
         ids = np.asarray(ids, dtype=np.int64)
         offset, n_global = owned_offset(comm, len(x))
-        boxes = decomposition.boxes()
-        peers = decomposition.neighbour_ranks(comm.rank, h)
-        outgoing = {}
-        for q in peers:
-            near = np.flatnonzero(_distance_to_box(x, boxes[q]) <= h)
-            outgoing[int(q)] = (x[near], ids[near], near.astype(np.int64))
-        incoming = _exchange_with_peers(comm, peers, outgoing)
+        boxes = decomposition.boxes(domain)
+        shifts = image_shifts(domain, decomposition.dim)
+        peers = decomposition.neighbour_ranks(comm.rank, h, shifts, domain)
+        outgoing = {int(q): _near_box(x, ids, boxes[q], h, shifts, q == comm.rank)
+                    for q in peers}
+        incoming = _exchange_with_peers(comm, [q for q in peers if q != comm.rank], outgoing)
+        if comm.rank in outgoing:  # this rank's own images, given to itself
+            incoming[comm.rank] = outgoing[comm.rank]
         gx = np.concatenate([incoming[q][0] for q in peers] + [np.zeros((0, x.shape[1]))])
         gid = np.concatenate([incoming[q][1] for q in peers] + [np.zeros(0, np.int64)])
         gidx = np.concatenate([incoming[q][2] for q in peers] + [np.zeros(0, np.int64)])
@@ -106,6 +114,16 @@ def _distance_to_box(x, box):
     """Euclidean distance of each point x (n, dim) to the box [box[0], box[1]]."""
     gap = np.maximum(0.0, np.maximum(box[0] - x, x - box[1]))
     return np.sqrt((gap ** 2).sum(axis=1))
+
+
+def _near_box(x, ids, box, h, shifts, own):
+    """(positions, ids, indices) of the images x + s within h of the box, for each shift s in
+    order (the zero shift left out for the rank's own box)."""
+    found = []
+    for s in shifts[1:] if own else shifts:
+        near = np.flatnonzero(_distance_to_box(x + s, box) <= h)
+        found.append((x[near] + s, ids[near], near.astype(np.int64)))
+    return tuple(np.concatenate([f[k] for f in found]) for k in range(3))
 
 
 def _exchange_with_peers(comm, peers, outgoing):

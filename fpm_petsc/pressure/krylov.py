@@ -6,11 +6,20 @@ tolerance bounds the true residual: ||d - (I - C) p||_2 <= rtol ||d||_2. Any KSP
 chosen through the options database under the prefix `fpm_pressure_`
 (e.g. -fpm_pressure_ksp_type bcgs); the command line wins over the scene, the scene over these
 defaults.
+
+A pinned system (system.py: no Dirichlet row, the constant in the null space of I - C) is
+solved as P (I - C) p = P d, P taking out the mean over the floating rows: the operator is a
+shell matrix applying I - C and then P, the right side is P d, and BoomerAMG is built on I - C
+with one floating row replaced by p_k = 0 (nonsingular). With right preconditioning GMRES
+then bounds ||P (d - (I - C) p)|| / ||P d||, and the returned p has mean zero on the floating
+rows. (PETSc's MatNullSpace alone does not do it: the left null vector of the nonsymmetric
+I - C is not the constant, so taking the constant out of d leaves the system inconsistent and
+GMRES stalls at that inconsistency; docs/method.md.)
 """
 import numpy as np
 from petsc4py import PETSc
 
-from ..parallel import global_any
+from ..parallel import global_any, global_min
 from .system import SolveInfo
 
 PREFIX = "fpm_pressure_"
@@ -52,6 +61,7 @@ class KrylovSolver:
         self.ksp.setInitialGuessNonzero(True)
         self.ksp.setFromOptions()
         self._matrix = None
+        self._pinned = ()  # the shell operator P (I - C) and its preconditioning matrix
         self._prepared_for = None
 
     def prepare(self, system):
@@ -68,7 +78,10 @@ class KrylovSolver:
             csr=(indptr.astype(PETSc.IntType), cols.astype(PETSc.IntType), vals),
             comm=self.comm)
         self._matrix.assemble()
-        self.ksp.setOperators(self._matrix)
+        for mat in self._pinned:
+            mat.destroy()
+        self._pinned = _pinned_operators(self._matrix, system) if system.pinned else ()
+        self.ksp.setOperators(*(self._pinned or (self._matrix,)))
         self._prepared_for = system
 
     def solve(self, system, p0):
@@ -77,10 +90,12 @@ class KrylovSolver:
             self.prepare(system)
         b = self._matrix.createVecLeft()
         x = self._matrix.createVecRight()
-        b.setArray(system.rhs)
+        b.setArray(system.project(system.rhs))
         x.setArray(np.asarray(p0, dtype=np.float64))
         self.ksp.solve(b, x)
         p = x.getArray().copy()
+        if system.pinned:
+            p[system.floating] -= system.floating_mean(p)
         reason = self.ksp.getConvergedReason()
         for vec in (b, x):
             vec.destroy()
@@ -90,9 +105,39 @@ class KrylovSolver:
 
     def destroy(self):
         """Free the KSP and the last matrix (collective)."""
-        if self._matrix is not None:
-            self._matrix.destroy()
+        for mat in self._pinned + ((self._matrix,) if self._matrix is not None else ()):
+            mat.destroy()
         self.ksp.destroy()
+
+
+def _pinned_operators(matrix, system):
+    """(P (I - C), I - C with its first floating row (in global numbering) replaced by p_k = 0
+    for the preconditioner) (collective). P A = A - e (A^T e)^T / n_f with e the indicator of
+    the floating rows: a low-rank correction of A (PETSc's MATLRC, applied as A x + U c V^T x
+    with U = e, V = A^T e, c = -1 / n_f)."""
+    n, n_global = matrix.getSizes()[0]
+    e = PETSc.Mat().createDense(((n, n_global), (None, 1)), comm=matrix.comm)
+    e.setUp()
+    e.getDenseArray()[:, 0] = system.floating
+    e.assemble()
+    v = e.duplicate()
+    column, image = e.getDenseColumnVec(0), v.getDenseColumnVec(0)
+    matrix.multTranspose(column, image)
+    e.restoreDenseColumnVec(0)
+    v.restoreDenseColumnVec(0)
+    c = PETSc.Vec().createSeq(1, comm=PETSc.COMM_SELF)
+    c.set(-1.0 / system.n_floating)
+    operator = PETSc.Mat().createLRC(matrix, e, c, v)
+    for item in (e, v, c):
+        item.destroy()
+    first = np.flatnonzero(system.floating)
+    mine = system.halo.offset + first[0] if len(first) else np.inf
+    pinned_row = int(global_min(system.halo.comm, [mine]))
+    preconditioning = matrix.duplicate(copy=True)
+    rows = [pinned_row] if system.halo.offset <= pinned_row < system.halo.offset + len(
+        system.floating) else []
+    preconditioning.zeroRows(np.array(rows, dtype=PETSc.IntType), diag=1.0)
+    return operator, preconditioning
 
 
 def _reason_name(code):

@@ -15,6 +15,12 @@ the dam break on 2 ranks a Gauss-Seidel sweep took 78 us with a test every sweep
 one every 4; a solve may overshoot by CHECK_EVERY - 1 sweeps). The stopping tests:
 - "paper":    sum |p^{j+1} - p^j| / sum |p^{j+1}| <= rtol (it stops early on large clouds);
 - "residual": ||d - (I - C) p^j||_2 / ||d||_2 <= rtol (the true relative residual).
+A pinned system (system.py: no Dirichlet row) is solved as (I - C) p = d - c 1 with mean-zero
+p: its right side is inconsistent by the unknown c, which the sweeps would turn into a drift of
+the whole pressure (and, where they take the newest values, into a residual that stalls, since
+rows swept earlier and ghosts refreshed a sweep ago lag the drift). So at each test the mean is
+taken out of p, c grows by the mean of the residual over the floating rows (the sweeps go on
+with d - c 1) and the residual tested is what remains, P r; at convergence P (I - C) p = P d.
 """
 import time
 
@@ -67,15 +73,22 @@ class LocalIteration:
                 raise ValueError("pressure rows couple to columns beyond the local particles")
         p_local = np.concatenate([np.asarray(p0, dtype=np.float64), np.zeros(system.halo.n_ghost)])
         p, ghosts = p_local[:n], p_local[n:]
+        rhs = system.rhs.copy() if system.pinned else system.rhs  # d - c 1 where pinned
         rhs_norm = system.rhs_norm()
         start = time.perf_counter()
         reason, sweeps, changed = "max_iterations", 0, np.inf
         while True:
-            ghosts[:] = system.halo.exchange(p)
             check = sweeps % CHECK_EVERY == 0 or sweeps >= self.max_iterations
+            if check and system.pinned:
+                p[system.floating] -= system.floating_mean(p)
+            ghosts[:] = system.halo.exchange(p)
             if check or not gauss_seidel:
-                step = c @ p_local + system.rhs - p  # the residual of the current pressures
+                step = c @ p_local + rhs - p  # the residual of the current pressures
             if check:
+                if system.pinned:  # c takes up the residual's mean: P r remains
+                    mean = system.floating_mean(step)
+                    rhs[system.floating] -= mean
+                    step[system.floating] -= mean
                 over_budget = self.time_budget is not None and \
                     time.perf_counter() - start > self.time_budget
                 sums = allreduce_array(comm, [step @ step, changed, np.abs(p).sum(),
@@ -93,8 +106,7 @@ class LocalIteration:
                     reason = "max_iterations" if sweeps >= self.max_iterations else "time_budget"
                     break
             if gauss_seidel:
-                changed = sor(indptr, indices, c.data, system.rhs, self.relaxation, p_local,
-                              False)
+                changed = sor(indptr, indices, c.data, rhs, self.relaxation, p_local, False)
             else:
                 p += self.relaxation * step
                 if (sweeps + 1) % CHECK_EVERY == 0 or sweeps + 1 >= self.max_iterations:
