@@ -97,21 +97,23 @@ def manage(comm, state, local, settings, physics, walls):
     normal_l = local.extend(state["normal"])
     v_l, p_l = local.extend(state["v"]), local.extend(state["p"])
 
+    domain = physics.domain
     fills = _fill_candidates(x_l, local.triangles(), ids_l, fluid_l, surface_l, normal_l, state.n,
-                             settings, dx, walls)
-    fills = _choose_fills(comm, fills, settings.fill_gap * dx)
-    pairs = _merge_candidates(x_l, ids_l, fluid_l, state.n, settings.merge_distance * dx)
+                             settings, dx, walls, domain)
+    fills = _choose_fills(comm, fills, settings.fill_gap * dx, domain)
+    pairs, where = _merge_candidates(x_l, ids_l, fluid_l, state.n, settings.merge_distance * dx)
     pairs = _choose_pairs(comm, pairs)
 
     arrays = state.arrays
-    local_index = {int(i): k for k, i in enumerate(ids_l)} if pairs else {}
-    for low, high in pairs:
-        a, b = local_index.get(low, -1), local_index.get(high, -1)
-        if 0 <= a < state.n and b >= 0:  # the lower id is owned here: it becomes the midpoint
+    for pair in pairs:
+        if pair in where:  # the lower id is owned here: it becomes the midpoint
+            a, b = where[pair]  # b: the local copy (a ghost, maybe an image) next to a
             arrays["x"][a] = 0.5 * (x_l[a] + x_l[b])
             arrays["v"][a] = 0.5 * (v_l[a] + v_l[b])
             arrays["p"][a] = 0.5 * (p_l[a] + p_l[b])
             arrays["free_surface"][a] |= surface_l[b]
+    if domain is not None:  # a midpoint with an image beyond the seam
+        arrays["x"] = domain.wrap(arrays["x"])
     gone = np.isin(state["ids"], np.array([high for _, high in pairs], dtype=np.int64))
     removed = global_count(comm, gone)
 
@@ -119,6 +121,8 @@ def manage(comm, state, local, settings, physics, walls):
     new_x = np.array([f[0] for f in mine], dtype=np.float64).reshape(-1, 2)
     new_ids = np.array([state.next_id + f[4] for f in mine], dtype=np.int64)
     new_v, new_p = _interpolate(new_x, x_l, fluid_l, v_l, p_l, physics)
+    if domain is not None:  # a hole beside the seam, found among the images
+        new_x = domain.wrap(new_x)
     n_new = len(new_x)
     extra = {"x": new_x, "v": new_v, "p": new_p, "ids": new_ids,
              "kind": np.full(n_new, FLUID, dtype=arrays["kind"].dtype),
@@ -131,7 +135,7 @@ def manage(comm, state, local, settings, physics, walls):
 
 
 def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owned, settings, dx,
-                     walls):
+                     walls, domain=None):
     """[(point, gap, key)] of the holes this rank owns; key: the corner ids, sorted. A point
     beyond the tangent line of a free-surface corner, (q - x_s) . n_s > SURFACE_TOLERANCE dx,
     is outside the fluid (the cusps where two drops meet) and is no hole."""
@@ -163,7 +167,7 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
     gap, _ = cKDTree(x_l).query(points)
     hole = inside & (gap > settings.fill_gap * dx)
     if walls and hole.any():
-        side, distance, _ = nearest_wall(walls, points)
+        side, distance, _ = nearest_wall(walls, points, domain)
         hole &= (side < 0) & (distance > 0.5 * dx)
     keys = ids_l[triangles]
     return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k]))
@@ -180,33 +184,40 @@ def _circumcentres(c):
     return c[:, 0] + np.stack([ux, uy], axis=1)
 
 
-def _choose_fills(comm, candidates, separation):
+def _choose_fills(comm, candidates, separation, domain=None):
     """The same choice on every rank: [(point, gap, key, rank, order)], the largest gaps first
-    (ties by key), none within `separation` of one chosen before."""
+    (ties by key), none within `separation` of one chosen before (the nearest periodic image's
+    distance in a periodic domain)."""
     every = [(gap, key, point, rank) for rank, (point, gap, key) in gathered(comm, candidates)]
     every.sort(key=lambda c: (-round(c[0], 12), c[1]))
-    chosen = []
+    chosen, points = [], np.zeros((len(every), 2))
+    offset = (lambda d: d) if domain is None else domain.nearest_image
     for gap, key, point, rank in every:
-        if all(np.hypot(*(point - other[0])) >= separation for other in chosen):
+        d = offset(point - points[:len(chosen)])
+        if (np.hypot(d[:, 0], d[:, 1]) >= separation).all():
+            points[len(chosen)] = point
             chosen.append((point, gap, key, rank, len(chosen)))
     return chosen
 
 
 def _merge_candidates(x_l, ids_l, fluid_l, n_owned, distance):
-    """[(distance, low id, high id)] of the fluid pairs closer than `distance` whose lower id is
-    owned here."""
+    """([(distance, low id, high id)], {(low id, high id): (a, b)}) of the fluid pairs closer
+    than `distance` whose lower id is owned here, with the local indices of the owned particle
+    a and of its partner b (in a periodic domain the partner's image beside a)."""
     fluid = np.flatnonzero(fluid_l)
     if len(fluid) < 2:
-        return []
+        return [], {}
     pairs = cKDTree(x_l[fluid]).query_pairs(distance, output_type="ndarray")
     if not len(pairs):
-        return []
+        return [], {}
     a, b = fluid[pairs[:, 0]], fluid[pairs[:, 1]]
     swap = ids_l[a] > ids_l[b]
     a, b = np.where(swap, b, a), np.where(swap, a, b)
     owned = a < n_owned
     d = np.linalg.norm(x_l[a] - x_l[b], axis=1)
-    return [(float(d[k]), int(ids_l[a[k]]), int(ids_l[b[k]])) for k in np.flatnonzero(owned)]
+    mine = np.flatnonzero(owned)
+    where = {(int(ids_l[a[k]]), int(ids_l[b[k]])): (int(a[k]), int(b[k])) for k in mine}
+    return [(float(d[k]), int(ids_l[a[k]]), int(ids_l[b[k]])) for k in mine], where
 
 
 def _choose_pairs(comm, candidates):
