@@ -24,8 +24,7 @@ def measure(comm, state, local, physics):
     front, volume = _front_and_volume(comm, state, local, physics, fluid)
     mass = physics.rho * volume / max(n, 1)
     momentum = global_sum(comm, mass * v.sum(axis=0) if len(v) else np.zeros(2))
-    centre = global_sum(comm, x.sum(axis=0) if len(x) else np.zeros(2)) / max(n, 1)
-    r = x - centre
+    r = _offsets_from_centre(comm, x, n, physics.domain)
     row = {
         "n_fluid": int(n),
         "kinetic_energy": global_sum(comm, 0.5 * mass * (v * v).sum()),
@@ -38,6 +37,21 @@ def measure(comm, state, local, physics):
         "front_x": front, "volume": volume,
     }
     return row
+
+
+def _offsets_from_centre(comm, x, n, domain):
+    """x - c for the fluid's centre c: the mean position, and in a periodic direction (period L
+    from lo) the circular mean c = lo + L atan2(sum sin t, sum cos t) / (2 pi), t = 2 pi (x - lo)
+    / L, with the offsets in their minimum-image form (|x - c| <= L / 2) (collective)."""
+    centre = global_sum(comm, x.sum(axis=0) if len(x) else np.zeros(2)) / max(n, 1)
+    if domain is None:
+        return x - centre
+    periodic = np.flatnonzero(domain.periodic)
+    turn = 2 * np.pi * (x[:, periodic] - np.array(domain.lo)[periodic]) / domain.period[periodic]
+    sums = global_sum(comm, np.concatenate([np.sin(turn).sum(axis=0), np.cos(turn).sum(axis=0)]))
+    angle = np.arctan2(sums[:len(periodic)], sums[len(periodic):])
+    centre[periodic] = np.array(domain.lo)[periodic] + domain.period[periodic] * angle / (2 * np.pi)
+    return domain.nearest_image(x - centre)
 
 
 def _front_and_volume(comm, state, local, physics, fluid):
