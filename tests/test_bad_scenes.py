@@ -22,6 +22,22 @@ GOOD = {
     "wall": [{"condition": "no-slip", "polyline": [[-0.1, 2.0], [-0.1, -0.1], [1.5, -0.1],
                                                    [1.5, 2.0]]}],
 }
+PERIODIC = {"periodic": ["x", "y"], "min": [0.0, 0.0], "max": [1.0, 1.0]}
+BAD_DOMAINS = [  # (domain, body, walls, boundaries) changes to a periodic GOOD without walls
+    ({"periodic": ["x"]}, None, None), ({"periodic": ["x"], "min": [0.0, 0.0]}, None, None),
+    (dict(PERIODIC, max=[1.0, 0.0]), None, None), (dict(PERIODIC, min=[2.0, 0.0]), None, None),
+    (dict(PERIODIC, periodic=["z"]), None, None), (dict(PERIODIC, periodic=["x", "x"]), None, None),
+    ({"min": [0.0, 0.0], "max": [1.0, 1.0]}, None, None),
+    (dict(PERIODIC, max=[1.0, 1.0]), {"shape": "disk", "center": [0.9, 0.5], "radius": 0.2}, None),
+    (dict(PERIODIC, max=[1.03, 1.0]), {"shape": "box", "min": [0.0, 0.0], "max": [1.03, 1.0]},
+     None),
+    (dict(PERIODIC, max=[1.0, 1.0]), {"shape": "box", "min": [0.0, 0.0], "max": [1.0, 0.5]},
+     {"boundary": [{"kind": "outflow", "polyline": [[1.0, 0.0], [1.0, 1.0]], "pressure": 0.0}]}),
+    (dict(PERIODIC, max=[1.0, 1.0]), None, {"wall": [{"polyline": [[-0.5, 0.0], [1.0, 0.0]]}]}),
+    (dict(PERIODIC, max=[1.0, 1.0]), None, {"particles": {"spacing": 0.1, "smoothing_length": 0.3,
+                                                          "layout": "lattice"},
+                                            "domain": dict(PERIODIC, max=[1.0, 1.1])}),
+]
 WRONG_TYPE = {"float": ["fast", [1.0], True], "int": [1.5, "two", False],
               "str": [3, [1], True], "bool": ["yes", 1], "vector": [1.0, [1.0], ["a", "b"]],
               "points": [[1.0, 2.0], "x"], "table": [3, "x"], "str_list": ["velocity", [1]]}
@@ -97,6 +113,13 @@ def bad_scenes():
     s = copy.deepcopy(GOOD)
     del s["body"]
     out.append(("no body", to_toml(s)))
+    for k, (domain, body, more) in enumerate(BAD_DOMAINS):  # period 1 < 4 h = 1.2 at first
+        s = {name: v for name, v in copy.deepcopy(GOOD).items() if name not in ("wall", "fluid")}
+        s["particles"] = dict(s["particles"], spacing=0.05, smoothing_length=0.155)
+        s["domain"] = domain
+        s["body"] = [body] if body else s["body"]
+        s.update(more or {})
+        out.append((f"domain {k}", to_toml(s)))
     expressions = [("velocity", ["z", 0.0]), ("velocity", [0.0, "x.real"]),
                    ("velocity", ["sin(x", 0.0]), ("velocity", ["1", "2", "3"]),
                    ("velocity", [True, "x"]), ("pressure", "__import__('os')"),
