@@ -1,17 +1,22 @@
 #!/usr/bin/env python3
-"""Validation against the paper's six cases (Tiwari & Kuhnert section 6; issue targets).
+"""Validation against the paper's six cases (Tiwari & Kuhnert section 6; issue targets), the
+Taylor-Green vortex and Monaghan's elliptical drop.
 
 Runs each case in cases/ on 2 ranks (`mpirun -n 2 .venv/bin/fpm-petsc run ...`) with the chosen
 pressure solver, checks its diagnostics and snapshots against the targets, and writes
 validation.md with PNG figures (dam-break front against Martin & Moyce 1952, drop pressures
-against sigma / R_eq, particle snapshots) into --output.
+against sigma / R_eq, the vortex's decay, the drop's semi-axis, particle snapshots) into
+--output. The Taylor-Green vortex also runs at 25 and 100 particles across (--across) for the
+observed order of its error.
 
     .venv/bin/python scripts/validate.py --output out/validation [--solver local] [--cases dam_break]
+    .venv/bin/python scripts/validate.py --cases taylor_green elliptical_drop --ranks 1
 """
 import argparse
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -31,12 +36,38 @@ DATA = next(d for d in (os.path.join(ROOT, "..", "shared", "data"),
                         os.path.join(ROOT, "scripts", "reference"))
             if os.path.exists(os.path.join(d, "martin_moyce_1952_front_n2.csv")))
 CASES = ("dam_break", "drop_circle", "drop_octagon", "drop_square", "collision_head_on",
-         "collision_off_centre", "channel_poiseuille")
+         "collision_off_centre", "channel_poiseuille", "taylor_green", "elliptical_drop")
 G, A = 9.81, 0.1  # dam break: gravity, column width
 STAGES = stage_order(PARTS) + list(LOOP_STAGES)  # the stages of any step, in order
 
 
+RE = 100.0  # the Taylor-Green vortex's Reynolds number U L / nu
+TGV_ACROSS = (25, 50, 100)  # particles across its box; 50 is cases/taylor_green.toml itself
+TGV_H = 3.1  # its smoothing length in spacings
+DROP_TIMES = (0.002, 0.004, 0.006, 0.0076)  # Monaghan's semi-axis b at these times
+
+
 PROGRAM = os.path.join(os.path.dirname(sys.executable), "fpm-petsc")
+
+
+def scene_path(name, output):
+    """The scene file of a case; for taylor_green_N (N particles across, e.g. taylor_green_25)
+    the vortex's scene with spacing 1 / N and h = 3.1 / N, written beside the run's output."""
+    match = re.fullmatch(r"taylor_green_(\d+)", name)
+    path = os.path.join(ROOT, "cases", f"{(name if not match else 'taylor_green')}.toml")
+    if not match:
+        return path
+    n = int(match.group(1))
+    with open(path) as f:
+        text = f.read()
+    text = re.sub(r"(?m)^spacing = \S+", f"spacing = {1.0 / n!r}", text)
+    text = re.sub(r"(?m)^smoothing_length = \S+", f"smoothing_length = {TGV_H / n!r}", text)
+    text = re.sub(r'(?m)^name = "taylor_green"', f'name = "{name}"', text)
+    variant = output.rstrip("/") + ".toml"
+    os.makedirs(os.path.dirname(variant) or ".", exist_ok=True)
+    with open(variant, "w") as f:
+        f.write(text)
+    return variant
 
 
 def run_case(name, solver, output, ranks, program=PROGRAM):
@@ -44,7 +75,7 @@ def run_case(name, solver, output, ranks, program=PROGRAM):
     returns the exit status."""
     shutil.rmtree(output, ignore_errors=True)
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    command = [program, "run", os.path.join(ROOT, "cases", f"{name}.toml"), "--output", output,
+    command = [program, "run", scene_path(name, output), "--output", output,
                "--solver", solver, "--quiet"]
     if ranks > 1:
         command = ["mpirun", "-n", str(ranks), "--oversubscribe"] + command
@@ -171,6 +202,111 @@ def check(name, d, snaps, summary):
             abs(L5 / L0 - 1) < 0.1)
     elif name == "channel_poiseuille":
         checks += channel_checks(d, snaps)
+    elif name.startswith("taylor_green"):
+        checks += taylor_green_checks(name, snaps, summary)
+    elif name == "elliptical_drop":
+        checks += elliptical_drop_checks(d, snaps)
+    return checks
+
+
+def taylor_green_mode(x):
+    """The vortex's velocity at t = 0 for U = 1: (-cos 2 pi x sin 2 pi y, sin 2 pi x cos 2 pi y);
+    at time t it is this times exp(-8 pi^2 t / Re)."""
+    c, s = np.cos(2 * np.pi * x), np.sin(2 * np.pi * x)
+    return np.stack([-c[:, 0] * s[:, 1], s[:, 0] * c[:, 1]], axis=1)
+
+
+def taylor_green_errors(snap):
+    """(relative L1 velocity error, relative L1 speed error, amplitude) of a snapshot against
+    the exact vortex v_e at the particles: sum_i |v_i - v_e(x_i)| / sum_i |v_e(x_i)| with |.|
+    the Euclidean norm of the vector difference (the error we check), the same with the
+    difference of the speeds | |v_i| - |v_e(x_i)| | (PySPH's taylor_green example compares
+    speed magnitudes), and the least-squares amplitude sum v . m / sum m . m of the mode m."""
+    fluid = snap["kind"] == 0
+    x, v = snap["position"][fluid], snap["velocity"][fluid, :2]
+    mode = taylor_green_mode(x)
+    exact = mode * math.exp(-8 * math.pi ** 2 * snap["time"] / RE)
+    speed = np.linalg.norm(exact, axis=1)
+    vector = np.linalg.norm(v - exact, axis=1).sum() / speed.sum()
+    magnitude = np.abs(np.linalg.norm(v, axis=1) - speed).sum() / speed.sum()
+    return float(vector), float(magnitude), float((v * mode).sum() / (mode * mode).sum())
+
+
+def taylor_green_decay(snaps):
+    """The decay rate -d ln(amplitude) / dt, least squares over the snapshots."""
+    t = np.array([s["time"] for s in snaps])
+    amplitude = np.array([taylor_green_errors(s)[2] for s in snaps])
+    return float(-np.polyfit(t, np.log(amplitude), 1)[0])
+
+
+def taylor_green_checks(name, snaps, summary):
+    """At t = 2: the relative L1 velocity error (target 0.5% at 50 across), the speeds' error,
+    the decay rate against 8 pi^2 / Re, the wall time (15 s on one rank at 50 across)."""
+    if not snaps:
+        return [("snapshots", "none", "some", False)]
+    across = int(name.rsplit("_", 1)[1]) if name != "taylor_green" else 50
+    vector, magnitude, _ = taylor_green_errors(snaps[-1])
+    rate, exact = taylor_green_decay(snaps), 8 * math.pi ** 2 / RE
+    main = across == 50
+    wall, ranks = summary["wall_seconds"], summary["ranks"]
+    return [
+        (f"relative L1 velocity error at t = {snaps[-1]['time']:.3g} ({across} across)",
+         f"{100 * vector:.3f}%", "<= 0.5%" if main else "-", vector <= 0.005 or not main),
+        ("relative L1 speed error (PySPH's measure)", f"{100 * magnitude:.3f}%", "-", True),
+        ("decay rate / 8 pi^2 / Re", f"{rate:.4f} / {exact:.4f} ({100 * (rate / exact - 1):+.2f}%)",
+         "-", True),
+        (f"wall time ({ranks} rank{'s' if ranks > 1 else ''})", f"{wall:.1f} s",
+         "<= 15 s" if main and ranks == 1 else "-", wall <= 15 or not (main and ranks == 1)),
+    ]
+
+
+def taylor_green_order(results):
+    """The observed order of the L1 velocity error over the resolutions that ran: the slope of
+    log error against log spacing (target 1.8 from 25 to 100 across)."""
+    runs = {50 if n == "taylor_green" else int(n.rsplit("_", 1)[1]): r for n, r in results.items()
+            if n.startswith("taylor_green") and r["snapshots"]}
+    if len(runs) < 2:
+        return []
+    across = sorted(runs)
+    errors = [taylor_green_errors(runs[n]["snapshots"][-1])[0] for n in across]
+    order = -float(np.polyfit(np.log(across), np.log(errors), 1)[0])  # spacing = 1 / across
+    complete = across[0] <= 25 and across[-1] >= 100
+    return [("observed order, L1 velocity error at " + ", ".join(map(str, across)) + " across",
+             f"{order:.2f} (" + ", ".join(f"{100 * e:.3f}%" for e in errors) + ")",
+             ">= 1.8" if complete else "-", order >= 1.8 or not complete)]
+
+
+def drop_semi_axis(times):
+    """Monaghan's b(t) = 1 / a(t): dA/dt = A^2 (a^4 - 1) / (a^4 + 1), da/dt = -a A, A(0) = 100,
+    a(0) = 1."""
+    from scipy.integrate import solve_ivp
+
+    sol = solve_ivp(lambda t, y: [y[0] ** 2 * (y[1] ** 4 - 1) / (y[1] ** 4 + 1), -y[1] * y[0]],
+                    (0.0, max(times)), [100.0, 1.0], rtol=1e-12, atol=1e-12, dense_output=True)
+    return 1.0 / sol.sol(np.asarray(times))[1]
+
+
+def elliptical_drop_checks(d, snaps):
+    """The semi-axis b(t) = y_max(t) / y_max(0) (the linear map stretches every y by b; the
+    top particle lies within 1e-4 of the axis) against the ODE at the four times (target 0.5%
+    at t = 0.0076), and the kinetic energy's largest change over the run (target 1%)."""
+    if not snaps:
+        return [("snapshots", "none", "some", False)]
+    first = snaps[0]
+    top = first["position"][first["kind"] == 0, 1].max()
+    b = np.interp(DROP_TIMES, d["time"], d["y_max"]) / top
+    exact = drop_semi_axis(DROP_TIMES)
+    checks = []
+    for t, value, ode in zip(DROP_TIMES, b, exact):
+        last = t == DROP_TIMES[-1]
+        error = value / ode - 1
+        checks.append((f"semi-axis b at t = {t:g} vs the ODE", f"{value:.4f} ({ode:.4f}, "
+                       f"{100 * error:+.2f}%)", "within 0.5%" if last else "-",
+                       abs(error) <= 0.005 or not last))
+    energy = d["kinetic_energy"] / d["kinetic_energy"][0] - 1
+    worst = int(np.argmax(np.abs(energy)))
+    checks.append(("kinetic energy: largest change", f"{100 * energy[worst]:+.2f}% (t = "
+                   f"{d['time'][worst]:.3g})", "within 1%", abs(energy[worst]) <= 0.01))
     return checks
 
 
@@ -250,6 +386,36 @@ def figures(results, output):
         ax.legend()
         fig.tight_layout()
         paths["drop_pressure"] = _save(fig, output, "drop_pressure.png")
+    vortices = [n for n in results if n.startswith("taylor_green")]
+    if vortices:
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        for n in sorted(vortices, key=lambda n: 50 if n == "taylor_green" else int(n[13:])):
+            t = np.array([s["time"] for s in results[n]["snapshots"]])
+            a = [taylor_green_errors(s)[2] for s in results[n]["snapshots"]]
+            ax.semilogy(t, a, "o-", ms=3, label=n if n != "taylor_green" else "taylor_green (50)")
+        t = np.linspace(0, 2, 50)
+        ax.semilogy(t, np.exp(-8 * np.pi ** 2 * t / RE), "k-", lw=0.8, label="exp(-8 pi^2 t / Re)")
+        ax.set_xlabel("t")
+        ax.set_ylabel("amplitude of the vortex")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        paths["taylor_green_decay"] = _save(fig, output, "taylor_green_decay.png")
+    if "elliptical_drop" in results:
+        d = results["elliptical_drop"]["diagnostics"]
+        first = results["elliptical_drop"]["snapshots"][0]
+        top = first["position"][first["kind"] == 0, 1].max()
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        ax.plot(d["time"], d["y_max"] / top, label="fpm-petsc: y_max(t) / y_max(0)")
+        t = np.linspace(1e-6, d["time"][-1], 100)
+        ax.plot(t, drop_semi_axis(t), "k--", lw=0.8, label="Monaghan's ODE")
+        ax.plot(DROP_TIMES, drop_semi_axis(DROP_TIMES), "ko")
+        ax.set_xlabel("t")
+        ax.set_ylabel("semi-axis b")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        paths["elliptical_drop_axis"] = _save(fig, output, "elliptical_drop_axis.png")
     for n, r in results.items():
         snaps = r["snapshots"]
         if snaps:
@@ -274,16 +440,22 @@ def main():
     parser.add_argument("--solver", choices=("krylov", "local"), default="krylov")
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
     parser.add_argument("--ranks", type=int, default=2)
+    parser.add_argument("--across", type=int, nargs="+", default=list(TGV_ACROSS),
+                        help="particles across the Taylor-Green box (its order of accuracy)")
     parser.add_argument("--no-run", action="store_true", help="check existing results only")
     parser.add_argument("--report-only", action="store_true",
                         help="exit 0 even when a check fails (the demonstration)")
     args = parser.parse_args()
     os.makedirs(args.output, exist_ok=True)
     results = {}
-    for name in args.cases:
+    names = [v for name in args.cases for v in ([name] if name != "taylor_green" else
+             [f"taylor_green_{n}" if n != 50 else name for n in sorted(args.across)])]
+    for name in names:
         directory = os.path.join(args.output, name)
         status = 0 if args.no_run else run_case(name, args.solver, directory, args.ranks)
         results[name] = evaluate(name, directory, status)
+    if "taylor_green" in results:
+        results["taylor_green"]["checks"] += taylor_green_order(results)
     solvers = sorted({r["summary"]["solver"]["name"] for r in results.values() if r["summary"]})
     paths = figures(results, args.output)
     lines = [f"# Validation ({', '.join(solvers) or 'no'} pressure solver, {args.ranks} ranks)",
