@@ -119,6 +119,11 @@ def check(comm, args):
             if body.expressions():
                 print(f"{f'body[{b}]':<10} from expressions: " + ", ".join(
                     f"{name} = {e.text}" for name, e in body.expressions()))
+        domain = scene.domain
+        if domain["periodic"]:
+            print("domain     periodic: " + ", ".join(
+                f"{name} in [{domain['min'][a]:g}, {domain['max'][a]:g})"
+                for a, name in enumerate("xy") if name in domain["periodic"]))
         print(f"effects    {', '.join(sim.effects)}")
         print(f"stages     {', '.join(sim.stepper.stage_names())}")
         sweeps = ""
