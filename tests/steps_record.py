@@ -18,7 +18,8 @@ STEPS = 50
 # The Taylor-Green vortex is symmetric: its mirror holes have gaps equal but for round-off, and
 # from step 45 on 3 ranks (1e-8 apart from one rank by then) management fills them in another
 # order, giving the same new particles other ids. Its first 30 steps hold on any rank count.
-FEWER_STEPS = {"taylor_green.toml": 30}
+# The elliptical drop's 5,156 particles took 59 s for 50 steps on 2 ranks: 20 of them.
+FEWER_STEPS = {"taylor_green.toml": 30, "elliptical_drop.toml": 20}
 
 
 def run_steps(comm, path, steps=STEPS):

@@ -1,6 +1,7 @@
-"""The first 50 steps (30 for the Taylor-Green vortex) of every case give the recorded
-positions, velocities and pressures per permanent id (tests/steps_record.py) on one rank and on
-all ranks: a refactor of the step changes no number beyond the solver's tolerance."""
+"""The first 50 steps (30 for the Taylor-Green vortex, 20 for the elliptical drop) of every
+case give the recorded positions, velocities and pressures per permanent id
+(tests/steps_record.py) on one rank and on all ranks: a refactor of the step changes no number
+beyond the solver's tolerance."""
 import os
 
 import numpy as np
