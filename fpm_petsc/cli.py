@@ -96,7 +96,22 @@ def run(comm, args):
         for name, seconds in sorted(summary["stages"].items(), key=lambda kv: -kv[1]):
             print(f"  {name:<{width}}  {seconds:8.2f} s  "
                   f"{1e3 * seconds / max(summary['steps'], 1):8.2f} ms/step")
+        _print_quality(summary)
     return 0 if summary["end"] == "completed" else 1
+
+
+def _print_quality(summary):
+    """The run's invariants and accuracy indicators, a line each (rank 0)."""
+    inv, acc = summary["invariants"], summary["accuracy"]
+    print(f"invariants: volume change {100 * inv['volume_change']:.2f}%, momentum change "
+          f"{inv['momentum_change']:.3g} (first |P| {inv.get('first_momentum', 0.0):.3g}), "
+          f"angular momentum change {inv['angular_momentum_change']:.3g} (first "
+          f"{inv.get('first_angular_momentum', 0.0):.3g}), total + dissipated energy rose by "
+          f"{inv['energy_rise']:.3g} (first {inv.get('first_total_energy', 0.0):.3g}), "
+          f"smallest dt {inv['smallest_dt']:.3g}")
+    print(f"accuracy:   |div v| dt after the correction max {acc['divergence_max']:.2e}, mean "
+          f"RMS {acc['divergence_rms_mean']:.2e}; pressure residual max "
+          f"{acc['pressure_residual_max']:.1e}; fallback rows max {acc['fallback_rows_max']}")
 
 
 def check(comm, args):

@@ -1,74 +1,164 @@
-"""The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks."""
+"""The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks.
+
+Mass-weighted sums give each fluid particle its own volume: the area of the fluid's Delaunay
+triangles (fluid_triangles) shared equally among each triangle's fluid corners, so that the
+volumes add up to the `volume` column (a particle in no such triangle, a lone droplet, counts
+its spacing squared). With m_i = rho V_i:
+
+    momentum P = sum m_i v_i, kinetic energy K = sum m_i |v_i|^2 / 2,
+    angular momentum L = sum m_i (r_i x v_i), r_i = x_i - (sum m_i x_i) / (sum m_i),
+    potential energy U = -sum m_i g . x_i (zero at x = 0),
+    surface energy S = sigma * (length of the free surface: the fluid-fluid edges of the fluid
+    triangles that belong to one triangle only),
+    total energy E = K + U + S; dissipated energy D = int Phi dt with the viscous dissipation
+    Phi = sum V_i 2 mu D_i : D_i (D the strain rate; the viscosity part gives 2 mu D : D).
+
+Without viscosity, impacts or numerical losses E + D stays at its first value; the run's summary
+reports how far it rose above it.
+"""
 import numpy as np
 
 from .geometry import FLUID
+from .parallel import global_count, global_max, global_min, global_sum
 from .surface import SURFACE_TOLERANCE, beyond_surface
-from .parallel import global_max, global_min, global_sum
 
 COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
            "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
            "y_min", "y_max", "front_x", "volume", "pressure_iterations", "pressure_residual",
            "fallback_rows", "particles_added", "particles_removed", "particles_entered",
-           "particles_left", "wall_seconds")
+           "particles_left", "potential_energy", "surface_energy", "dissipated_energy",
+           "total_energy", "divergence_max", "divergence_rms", "wall_seconds")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
+_EDGES = ((0, 1), (1, 2), (2, 0))
 
 
-def measure(comm, state, local, physics):
-    """The physical columns for the owned particles of all ranks (collective), with `local` the
-    step's view (ghosts, neighbours) of the positions the state now has. Each fluid particle
-    carries the mass rho * volume / n_fluid (particles added and removed keep the total)."""
+def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None):
+    """The physical columns for the owned particles of all ranks (collective), with `view` the
+    step's view of the positions the state now has; gravity (a vector or None), sigma and the
+    viscous dissipation density 2 mu D:D of the owned particles (or None) for the energies.
+    The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
+    integrates it into dissipated_energy)."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
-    n = global_sum(comm, len(x))
-    front, volume = _front_and_volume(comm, state, local, physics, fluid)
-    mass = physics.rho * volume / max(n, 1)
-    momentum = global_sum(comm, mass * v.sum(axis=0) if len(v) else np.zeros(2))
-    centre = global_sum(comm, x.sum(axis=0) if len(x) else np.zeros(2)) / max(n, 1)
+    n = global_count(comm, fluid)
+    triangles, areas = fluid_triangles(state, view, physics.spacing)
+    volume_of = particle_volumes(state, view, triangles, areas, physics.spacing)
+    mass = physics.rho * volume_of[fluid]
+    total_mass = global_sum(comm, mass.sum())
+    momentum = global_sum(comm, mass @ v if len(v) else np.zeros(2))
+    centre = global_sum(comm, mass @ x if len(x) else np.zeros(2)) / max(total_mass, 1e-300)
     r = x - centre
-    row = {
-        "n_fluid": int(n),
-        "kinetic_energy": global_sum(comm, 0.5 * mass * (v * v).sum()),
+    kinetic = global_sum(comm, 0.5 * mass @ (v * v).sum(axis=1))
+    potential = global_sum(comm, -mass @ (x @ gravity)) if gravity is not None else 0.0
+    surface = sigma * surface_length(comm, state, view, triangles) if sigma > 0 else 0.0
+    rate = 0.0
+    if dissipation is not None:
+        rate = global_sum(comm, volume_of[fluid] @ dissipation[fluid])
+    fluid_neighbours = view.count_neighbours(view.fluid_l)[fluid]
+    return {
+        "n_fluid": n,
+        "kinetic_energy": kinetic,
         "max_speed": global_max(comm, np.linalg.norm(v, axis=1), empty=0.0),
         "mean_pressure": global_sum(comm, p.sum()) / max(n, 1),
         "momentum_x": float(momentum[0]), "momentum_y": float(momentum[1]),
-        "angular_momentum": global_sum(comm, mass * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]).sum()),
+        "angular_momentum": global_sum(comm, mass @ (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0])),
         "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
         "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
-        "front_x": front, "volume": volume,
+        "front_x": global_max(comm, x[fluid_neighbours >= FRONT_NEIGHBOURS, 0], empty=np.nan),
+        "volume": global_sum(comm, volume_of[fluid].sum()),
+        "potential_energy": potential, "surface_energy": surface,
+        "total_energy": kinetic + potential + surface,
+        "dissipation_rate": rate,
     }
-    return row
 
 
-def _front_and_volume(comm, state, local, physics, fluid):
-    """front_x: the largest x of fluid particles with >= 5 fluid neighbours within h; volume:
-    the area of the Delaunay triangles of the fluid and boundary particles that have a fluid
-    corner and all edges below 3 spacings, each counted by the rank that owns its lowest-id
-    corner, unless the triangle's centre lies beyond the tangent of a free-surface corner (gas,
-    as in the cusp where two drops meet). The boundary particles close the strip between a wall
-    and the first fluid layer (without them a box of 0.1 x 0.2 at spacing 0.0042 measured
-    0.01844, with them 0.02006)."""
-    fluid_neighbours = local.count_neighbours(local.fluid_l)
-    x = state["x"][fluid]
-    bulk = fluid_neighbours[fluid] >= FRONT_NEIGHBOURS
-    x_l = local.x
-    ids_l = local.ids
-    front = global_max(comm, x[bulk, 0], empty=np.nan)
-    area = 0.0
-    if len(x_l) >= 3 and local.fluid_l.any():
-        tri = local.triangles()
-        corners = x_l[tri]
-        edges = np.stack([np.linalg.norm(corners[:, a] - corners[:, b], axis=1)
-                          for a, b in ((0, 1), (1, 2), (2, 0))], axis=1)
-        short = (edges < VOLUME_EDGE * physics.spacing).all(axis=1)
-        first = np.argmin(ids_l[tri], axis=1)
-        mine = tri[np.arange(len(tri)), first] < state.n
-        surface_l = local.extend(state["free_surface"])[tri] & local.fluid_l[tri]
-        gas = beyond_surface(corners.mean(axis=1), corners, surface_l,
-                             local.extend(state["normal"])[tri],
-                             SURFACE_TOLERANCE * physics.spacing)
-        keep = short & mine & local.fluid_l[tri].any(axis=1) & ~gas
-        a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]
-        area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
-                            - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])).sum()
-    return front, global_sum(comm, area)
+def fluid_triangles(state, view, spacing):
+    """(triangles, areas) of the local Delaunay triangles of the fluid and boundary particles
+    that count as fluid: a fluid corner, every edge below VOLUME_EDGE spacings, and the centre not
+    beyond the tangent of a free-surface corner (gas, as in the cusp where two drops meet). The
+    boundary particles close the strip between a wall and the first fluid layer (without them a
+    box of 0.1 x 0.2 at spacing 0.0042 measured 0.01844, with them 0.02006) (collective: exchanges
+    the surface flags and normals)."""
+    surface_l = view.extend(state["free_surface"]) & view.fluid_l
+    normal_l = view.extend(state["normal"])
+    tri = view.triangles()
+    corners = view.x[tri]
+    edges = np.stack([np.linalg.norm(corners[:, a] - corners[:, b], axis=1) for a, b in _EDGES],
+                     axis=1)
+    keep = (edges < VOLUME_EDGE * spacing).all(axis=1) & view.fluid_l[tri].any(axis=1)
+    keep &= ~beyond_surface(corners.mean(axis=1), corners, surface_l[tri], normal_l[tri],
+                            SURFACE_TOLERANCE * spacing)
+    a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]
+    areas = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                         - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
+    return tri[keep], areas
+
+
+def particle_volumes(state, view, triangles, areas, spacing):
+    """Each owned particle's volume: the shares (area / its fluid corners) of the fluid triangles
+    it is a fluid corner of; spacing^2 for a fluid particle in none (local)."""
+    fluid_corner = view.fluid_l[triangles]
+    share = areas / np.maximum(fluid_corner.sum(axis=1), 1)
+    corners = triangles[fluid_corner]
+    shares = np.repeat(share, fluid_corner.sum(axis=1))
+    owned = corners < state.n
+    volumes = np.bincount(corners[owned], weights=shares[owned], minlength=state.n)
+    lone = (state["kind"] == FLUID) & (volumes == 0)
+    volumes[lone] = spacing ** 2
+    return volumes
+
+
+def surface_length(comm, state, view, triangles):
+    """The length of the free surface over all ranks: the edges between two fluid particles
+    that belong to one fluid triangle only, each counted by the owner of its lower-id end
+    (collective)."""
+    length = 0.0
+    if len(triangles):
+        pairs = triangles[:, list(_EDGES)].reshape(-1, 2)  # the local ends of every edge
+        keys = np.sort(view.ids[pairs], axis=1)  # the same edge, either way round
+        _, first, count = np.unique(keys, axis=0, return_index=True, return_counts=True)
+        edge = pairs[first[count == 1]]
+        ids = view.ids[edge]
+        low = np.where(ids[:, 0] < ids[:, 1], edge[:, 0], edge[:, 1])
+        counted = view.fluid_l[edge].all(axis=1) & (low < state.n)
+        length = np.linalg.norm(view.x[edge[counted, 0]] - view.x[edge[counted, 1]],
+                                axis=1).sum()
+    return global_sum(comm, length)
+
+
+class Invariants:
+    """What a run keeps, over its rows: the largest changes from the first row of the volume,
+    the momentum and the angular momentum, and the largest rise of total + dissipated energy
+    (for summary.json; rank-independent: every rank sees the same rows)."""
+
+    def __init__(self):
+        self.first = None
+        self.worst = {"volume_change": 0.0, "momentum_change": 0.0,
+                      "angular_momentum_change": 0.0, "energy_rise": 0.0}
+        self.smallest_dt = np.inf
+
+    def update(self, row):
+        if self.first is None:
+            self.first = dict(row)
+        f, w = self.first, self.worst
+        w["volume_change"] = max(w["volume_change"], abs(row["volume"] / f["volume"] - 1)
+                                 if f["volume"] else 0.0)
+        w["momentum_change"] = max(w["momentum_change"], float(np.hypot(
+            row["momentum_x"] - f["momentum_x"], row["momentum_y"] - f["momentum_y"])))
+        w["angular_momentum_change"] = max(w["angular_momentum_change"],
+                                           abs(row["angular_momentum"] - f["angular_momentum"]))
+        budget = row["total_energy"] + row["dissipated_energy"]
+        w["energy_rise"] = max(w["energy_rise"], budget - f["total_energy"]
+                               - f["dissipated_energy"])
+        self.smallest_dt = min(self.smallest_dt, row["dt"])
+
+    def summary(self):
+        out = dict(self.worst, smallest_dt=float(self.smallest_dt))
+        if self.first is not None:
+            out.update(first_total_energy=self.first["total_energy"] +
+                       self.first["dissipated_energy"],
+                       first_momentum=float(np.hypot(self.first["momentum_x"],
+                                                     self.first["momentum_y"])),
+                       first_angular_momentum=self.first["angular_momentum"])
+        return out

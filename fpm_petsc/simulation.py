@@ -4,8 +4,10 @@ snapshot, a checkpoint of the last good step, summary.json). The numerical core 
 nothing of files; the outputs are io/'s."""
 import time
 
+import numpy as np
+
 from . import __version__
-from .diagnostics import measure
+from .diagnostics import Invariants, measure
 from .effects import effect_names
 from .geometry import KIND_NAMES
 from .health import Health, RunStopped
@@ -59,6 +61,12 @@ class Simulation:
                                    count=int(meta.get("snapshot", 0)))
         self.checkpoints = Checkpoints(comm, self.output, scene.checkpoint)
         self.particle_counts = dict.fromkeys(PARTICLE_COUNTS, 0)  # in this run
+        self.dissipated = float(meta.get("dissipated_energy", 0.0))  # int Phi dt so far
+        self.invariants = Invariants()
+        self.accuracy = Accuracy()
+        g = scene.fluid["gravity"]
+        self._energy_terms = dict(gravity=np.array(g) if any(g) else None,
+                                  sigma=scene.fluid["surface_tension"])
 
     def _solver(self):
         pressure = self.scene.pressure
@@ -115,7 +123,8 @@ class Simulation:
     def checkpoint(self, state=None):
         """Write a checkpoint of `state` (the current one by default) (collective)."""
         meta = {"next_output": self.next_output, "snapshot": self.snapshots.count,
-                "initial_volume": self.health.initial_volume or 0.0}
+                "initial_volume": self.health.initial_volume or 0.0,
+                "dissipated_energy": self.dissipated}
         for part in self.parts:
             meta.update(part.checkpoint_meta())
         return self.checkpoints.write(state or self.state, meta, self.stepper.decomposition)
@@ -128,15 +137,20 @@ class Simulation:
 
     def _row(self, dt, info, wall):
         row = measure(self.comm, self.state, self.stepper.views.current(self.state),
-                      self.physics)
+                      self.physics, dissipation=info.dissipation, **self._energy_terms)
+        self.dissipated += dt * row["dissipation_rate"]
         row.update(step=self.state.step, time=self.state.time, dt=dt,
                    n_free_surface=info.n_free_surface,
                    pressure_iterations=info.pressure_iterations,
                    pressure_residual=info.pressure_residual,
-                   fallback_rows=info.fallback_rows, wall_seconds=wall)
+                   fallback_rows=info.fallback_rows, dissipated_energy=self.dissipated,
+                   divergence_max=info.divergence_max, divergence_rms=info.divergence_rms,
+                   wall_seconds=wall)
         for name in PARTICLE_COUNTS:
             row[name] = getattr(info, name)
             self.particle_counts[name] += row[name]
+        self.invariants.update(row)
+        self.accuracy.update(row)
         return row
 
     def _progress(self, row, t_start):
@@ -172,9 +186,34 @@ class Simulation:
                        "petsc_options": pressure["petsc_options"]},
             "effects": self.effects,
             "stages": self.timers.totals(self.comm),
+            "invariants": self.invariants.summary(),
+            "accuracy": self.accuracy.summary(),
             "wall_seconds": global_max(self.comm, [wall]),
             "versions": {"fpm-petsc": __version__, "PETSc": petsc_version()},
             "end": end,
         }
         write_summary(self.comm, self.output, summary)
         return summary
+
+
+class Accuracy:
+    """How accurate the run was, without a reference (for summary.json): the largest and the
+    mean RMS of the divergence the projection leaves (|div v| dt, a step's relative volume
+    error), the largest true residual of the pressure solves, the most fallback stencil rows of
+    a step."""
+
+    def __init__(self):
+        self.steps = 0
+        self.values = {"divergence_max": 0.0, "divergence_rms_mean": 0.0,
+                       "pressure_residual_max": 0.0, "fallback_rows_max": 0}
+
+    def update(self, row):
+        v = self.values
+        self.steps += 1
+        v["divergence_max"] = max(v["divergence_max"], row["divergence_max"])
+        v["divergence_rms_mean"] += (row["divergence_rms"] - v["divergence_rms_mean"]) / self.steps
+        v["pressure_residual_max"] = max(v["pressure_residual_max"], row["pressure_residual"])
+        v["fallback_rows_max"] = max(v["fallback_rows_max"], row["fallback_rows"])
+
+    def summary(self):
+        return dict(self.values)

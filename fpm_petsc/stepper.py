@@ -16,9 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .diagnostics import VOLUME_EDGE
 from .geometry import FLUID
 from .kernels.taylor import linear_fit
-from .parallel import RCB, first_given, global_count, migrate, needs_rebalance
+from .parallel import (RCB, first_given, global_count, global_max, global_sum, migrate,
+                       needs_rebalance)
 from .pressure import PoissonSystem
 from .view import LocalView
 from .wls import (DIRICHLET, INTERIOR, DegenerateStencilError, derivative_stencils,
@@ -53,6 +55,9 @@ class StepInfo:
     particles_removed: int = 0  # by management (merges)
     particles_entered: int = 0  # through inflow boundaries
     particles_left: int = 0  # through outflow boundaries
+    divergence_max: float = 0.0  # of |div v| dt over the fluid after the correction
+    divergence_rms: float = 0.0
+    dissipation: np.ndarray = None  # 2 mu D : D of the owned particles (viscosity), or None
 
     def count(self, counts):
         for name, number in counts.items():
@@ -70,7 +75,9 @@ class Stepper:
         self.timers = timers
         self._decomposition = decomposition
         self.views = _Views(self)
-        self.halo_width = max([physics.h] + [part.halo_width() for part in self.parts])
+        # ghosts as far as the stencils, the parts and the diagnostics' triangles reach
+        self.halo_width = max([physics.h, VOLUME_EDGE * physics.spacing]
+                              + [part.halo_width() for part in self.parts])
 
     @property
     def decomposition(self):
@@ -149,6 +156,18 @@ class Stepper:
         self._each("after_correction", flow)
         info.pressure_iterations, info.pressure_residual = solve.iterations, solve.residual
         info.pressure_converged = solve.converged
+        info.divergence_max, info.divergence_rms = self._divergence_left(flow)
+
+    def _divergence_left(self, flow):
+        """(max, RMS) over the fluid of |div v| dt after the correction: the relative volume
+        error the step leaves (the boundary particles carry what they carried into div v*, less
+        the body force's normal part) (collective)."""
+        after = Flow(flow.state, flow.view, flow.ops, flow.dt, self.physics, self.parts,
+                     body_force=False)  # v* = the new velocity, no increment
+        div = np.abs(flow.ops.div(after.divergence_velocity_l())[flow.fluid]) * flow.dt
+        n = global_count(self.comm, flow.fluid)
+        return (global_max(self.comm, div, empty=0.0),
+                float(np.sqrt(global_sum(self.comm, div @ div) / max(n, 1))))
 
     def check_stencils(self, state):
         """Every fluid particle must start with a full second-order neighbourhood: the first
@@ -229,13 +248,14 @@ class Flow:
     each particle's normal, and what the boundary particles carry into the viscous term and
     into div v*."""
 
-    def __init__(self, state, view, ops, dt, physics, parts):
+    def __init__(self, state, view, ops, dt, physics, parts, body_force=True):
         self.state, self.view, self.ops, self.dt = state, view, ops, dt
         self.physics = physics
         self._parts = parts
         self.fluid = state["kind"] == FLUID
         self.v_star = state["v"].copy()
-        forces = [a for a in (p.normal_acceleration(state) for p in parts) if a is not None]
+        forces = [a for a in (p.normal_acceleration(state) for p in parts if body_force)
+                  if a is not None]
         self.normal_acceleration = sum(forces) if forces else np.zeros(state.n)
         self._means = {}
         self._v_div_l = None

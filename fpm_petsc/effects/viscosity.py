@@ -31,6 +31,7 @@ class Viscosity(Part):
         self.viscous_factor = viscous_factor
         self.physics = physics
         self.laplacian_diagonal = None  # largest |L_ii| over the fluid of the last stencils
+        self.dissipation = None  # 2 mu D : D of the owned particles in the last step
 
     @classmethod
     def from_scene(cls, scene, setup):
@@ -58,6 +59,10 @@ class Viscosity(Part):
         lap = viscous_laplacian(ops.laplacian, flow.view.x, flow.view.neighbours, rows,
                                 state["normal"][rows], ph.h, ph.alpha, v_l)
         flow.v_star[flow.fluid] += flow.dt * self.mu / ph.rho * lap[flow.fluid]
+        self.dissipation = 2 * self.mu * strain_squared(ops, v_l)
+
+    def report(self, state, info):
+        info.dissipation = self.dissipation
 
     def pressure_conditions(self, flow, conditions):
         """p += 2 mu n . grad(v*) . n on the free surface (the viscous normal stress)."""
@@ -73,6 +78,14 @@ class Viscosity(Part):
 
     def restore(self, meta):
         self.laplacian_diagonal = float(meta.get("laplacian_diagonal", 0.0)) or None
+
+
+def strain_squared(ops, v_l):
+    """D : D per owned particle, D = (grad v + grad v^T) / 2 from the WLS gradient of the local
+    velocities v_l (n_local, 2)."""
+    (uxx, uxy), (uyx, uyy) = [[g @ v_l[:, b] for g in ops.gradient] for b in range(2)]
+    shear = 0.5 * (uxy + uyx)  # uxy = d u / d y, uyx = d v / d x
+    return uxx ** 2 + uyy ** 2 + 2 * shear ** 2
 
 
 def normal_strain(grad, n):

@@ -1,0 +1,79 @@
+"""The invariants each row reports, measured on flows whose answer is known: a body in uniform
+motion, a disk in rigid rotation, a shear flow, a drop's surface, a column at rest."""
+import numpy as np
+import pytest
+
+from fpm_petsc.diagnostics import measure
+from fpm_petsc.effects.viscosity import strain_squared
+from fpm_petsc.geometry import FLUID
+from fpm_petsc.scene import parse
+from fpm_petsc.simulation import Simulation
+
+from scenes import drop_text
+from test_hydrostatic import TANK
+
+MU = 0.1
+
+
+def _row(comm, text, velocity=None, gravity=None, sigma=0.0):
+    """measure() on the scene's first cloud with the given velocity field (fluid only)."""
+    sim = Simulation(comm, parse(text, "invariants.toml"), quiet=True)
+    state = sim.state
+    if velocity is not None:
+        fluid = (state["kind"] == FLUID)[:, None]
+        state.arrays["v"] = np.where(fluid, velocity(state["x"]), 0.0)
+    view, ops, _ = sim.stepper.geometry(state)
+    dissipation = 2 * MU * strain_squared(ops, view.extend(state["v"]))
+    row = measure(comm, state, view, sim.physics, gravity=gravity, sigma=sigma,
+                  dissipation=dissipation)
+    view.destroy()
+    return row
+
+
+def _field(u, v):
+    return lambda x: np.stack([u(x), v(x)], axis=1)
+
+
+@pytest.mark.parametrize("layout", ["lattice", "random"])
+def test_a_body_in_uniform_motion(comm, layout):
+    row = _row(comm, drop_text(layout=layout), _field(lambda x: 0.3 + 0 * x[:, 0],
+                                                      lambda x: -0.2 + 0 * x[:, 0]))
+    mass = row["volume"]  # rho = 1
+    assert row["momentum_x"] == pytest.approx(0.3 * mass, rel=1e-12)
+    assert row["momentum_y"] == pytest.approx(-0.2 * mass, rel=1e-12)
+    assert row["kinetic_energy"] == pytest.approx(0.5 * 0.13 * mass, rel=1e-12)
+    assert abs(row["angular_momentum"]) < 1e-12
+    assert abs(row["dissipation_rate"]) < 1e-20
+
+
+@pytest.mark.parametrize("layout", ["lattice", "random"])
+def test_a_disk_in_rigid_rotation(comm, layout):
+    """L = rho omega pi R^4 / 2, K = omega L / 2 (R = 1, omega = 1) within 1%: the particles'
+    own volumes weigh r^2 to the cloud's resolution (measured +0.32% lattice, +0.52% random);
+    a rigid rotation dissipates nothing."""
+    row = _row(comm, drop_text(layout=layout), _field(lambda x: -x[:, 1], lambda x: x[:, 0]))
+    exact = np.pi / 2
+    assert row["angular_momentum"] == pytest.approx(exact, rel=0.01)
+    assert row["kinetic_energy"] == pytest.approx(exact / 2, rel=0.01)
+    assert abs(row["momentum_x"]) < 1e-12 and abs(row["momentum_y"]) < 1e-12
+    assert abs(row["dissipation_rate"]) < 1e-20
+    assert row["volume"] == pytest.approx(np.pi, rel=0.002)  # the inscribed outline polygon
+
+
+def test_a_shear_flow_dissipates_mu_gamma_squared_per_volume(comm):
+    row = _row(comm, drop_text(), _field(lambda x: 2.0 * x[:, 1], lambda x: 0 * x[:, 1]))
+    assert row["dissipation_rate"] == pytest.approx(MU * 2.0 ** 2 * row["volume"], rel=1e-10)
+
+
+def test_a_drop_has_the_surface_energy_of_its_perimeter(comm):
+    row = _row(comm, drop_text(), sigma=2.0)  # sigma 2, R = 1: 4 pi (measured -0.04%)
+    assert row["surface_energy"] == pytest.approx(2.0 * 2 * np.pi, rel=0.001)
+    assert row["total_energy"] == pytest.approx(row["surface_energy"], rel=1e-12)
+
+
+def test_a_column_at_rest_has_its_potential_energy(comm):
+    """rho g W H^2 / 2 for the 0.4 x 0.4 column (measured +0.24%, +0.25% on 2 ranks)."""
+    row = _row(comm, TANK, gravity=np.array([0.0, -9.81]))
+    assert row["potential_energy"] == pytest.approx(1000 * 9.81 * 0.4 * 0.4 ** 2 / 2, rel=0.005)
+    assert row["kinetic_energy"] == 0.0
+    assert row["volume"] == pytest.approx(0.16, rel=0.005)
