@@ -1,4 +1,5 @@
-"""The command line: `fpm-petsc run SCENE`, `check SCENE`, `plot DIR`, `export DIR`, `info`.
+"""The command line: `fpm-petsc run SCENE`, `check SCENE`, `plot DIR`, `export DIR`,
+`study STUDY`, `info`.
 
 Arguments that start with a single dash and are not the program's own go to the PETSc options
 database unchanged (-log_view, -fpm_pressure_ksp_type bcgs, ...). Only rank 0 prints.
@@ -36,6 +37,11 @@ def _parser():
     export = commands.add_parser("export", help="convert a run's snapshots for other tools")
     export.add_argument("directory", metavar="DIR")
     export.add_argument("--format", choices=("vtu",), default="vtu")
+    study = commands.add_parser("study", help="run a study's variants of a scene and compare "
+                                              "their error and cost")
+    study.add_argument("study", metavar="STUDY.toml")
+    study.add_argument("--output", help="output directory (default: out/NAME)")
+    study.add_argument("--list", action="store_true", help="print the variants; run nothing")
     return parser
 
 
@@ -65,6 +71,22 @@ def export(comm, args):
             return _fail(comm, f"{args.directory}: no snapshots to export")
         print(f"{len(written)} files in {os.path.dirname(written[0][1])}")
     return 0
+
+
+def study(comm, args):
+    """Run or resume a study (one process; every variant starts its own mpirun)."""
+    from .scene import SceneError
+    from .study.command import run_command
+
+    if comm.size > 1:
+        return _fail(comm, "study: start it without mpirun: it runs each variant with "
+                           "mpirun -n RANKS itself (study.ranks in the study file)")
+    try:
+        return run_command(args)
+    except SceneError as error:
+        return _fail(comm, str(error))
+    except OSError as error:
+        return _fail(comm, f"{args.study}: {error}")
 
 
 def _fail(comm, message):
@@ -164,11 +186,14 @@ def main(argv=None):
     unknown = [a for a in rest if a.startswith("--")]
     if unknown:
         _parser().error(f"unrecognised arguments: {' '.join(unknown)}")
+    if args.command == "study" and rest:
+        _parser().error(f"study: PETSc options ({' '.join(rest)}) belong in the scene's "
+                        "pressure.petsc_options, or the study's [set]")
     _init_petsc(rest)
     from mpi4py import MPI
 
     commands = {"info": lambda comm, _: info(comm), "run": run, "check": check, "plot": plot,
-                "export": export}
+                "export": export, "study": study}
     return commands[args.command](MPI.COMM_WORLD, args)
 
 
