@@ -16,12 +16,12 @@ from mpi4py import MPI
 from fpm_petsc.io.toml_writer import dumps
 from fpm_petsc.scene import load, parse
 from fpm_petsc.simulation import Simulation
-from fpm_petsc.study.command import run_study
+from fpm_petsc.study.command import Record, run_study
 from fpm_petsc.study.measures import (MEASURES, MeasureError, Run, _reference_csv,
-                                      rayleigh_period)
+                                      laplace_pressure, rayleigh_period)
 from fpm_petsc.study.problem import parse_problem, solve_problem
-from fpm_petsc.study.report import rows
-from fpm_petsc.study.runner import _wait, completed_summary
+from fpm_petsc.study.report import observed_orders, pareto_front, rows
+from fpm_petsc.study.runner import Outcome, _wait, completed_summary
 from fpm_petsc.study.spec import StudyError, load_study
 
 from scenes import drop_text
@@ -235,6 +235,19 @@ def test_a_changed_scene_or_rank_count_is_no_completed_run(tmp_path):
     assert completed_summary(str(directory), variant, study.target, 1) is None
 
 
+def test_the_pareto_front_and_the_observed_order(tmp_path):
+    study = load_study(_study(tmp_path, vary="refine = [1, 2, 4, 8]"))
+    records = [Record(v, Outcome("completed", False, "", {"wall_seconds": wall, "steps": 1},
+                                 wall), "completed", error, "", "")
+               for v, (wall, error) in zip(study.variants, ((1, 0.1), (2, 0.05), (3, 0.08),
+                                                            (4, 0.01)))]
+    assert pareto_front(records) == ["refine=1", "refine=2", "refine=8"]
+    assert [row["pareto"] for row in rows(study, records)] == ["yes", "yes", "no", "yes"]
+    exact = [Record(r.variant, r.outcome, "completed", 3 * r.variant.spacing ** 2, "", "")
+             for r in records]
+    assert observed_orders(study, exact) == {"all variants": pytest.approx(2.0)}
+
+
 def test_a_variant_past_its_time_limit_is_stopped():
     process = subprocess.Popen(["sleep", "30"])
     assert _wait(process, 0.2) is True
@@ -259,6 +272,10 @@ def test_laplace_uses_the_equivalent_radius_and_circle_pressure_the_worst_row(tm
     assert _measure("laplace", out, square).error == pytest.approx(0.01)
     assert _measure("circle_pressure", out, square).error == pytest.approx(0.05)
     assert _measure("circle_pressure", out, square, {"after": 0.15}).error == pytest.approx(0.02)
+    octagon, pair = (load(os.path.join(CASES, f"{n}.toml")) for n in ("drop_octagon",
+                                                                       "collision_head_on"))
+    assert laplace_pressure(octagon) == pytest.approx(1 / math.sqrt(2 * math.sqrt(2) / math.pi))
+    assert laplace_pressure(pair) == pytest.approx(1 / math.sqrt(2))  # two disks of R = 1
 
 
 def test_oscillating_drop_period_against_rayleigh(tmp_path):
@@ -427,8 +444,6 @@ def test_a_poisson_study_on_two_ranks_measures_the_observed_order(tmp_path):
     assert [r.variant.settings["problem"]["side"] for r in records] == [9, 17]
     errors = [r.error for r in records]
     assert errors[0] > errors[1] and all(r.status == "completed" for r in records)
-    from fpm_petsc.study.report import observed_orders
-
     assert observed_orders(study, records)["all variants"] == pytest.approx(2, abs=0.3)
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..diagnostics import COLUMNS
-from ..geometry import FLUID
+from ..geometry import FLUID, _polygon
 from ..io.results import read_diagnostics, read_snapshot, snapshot_paths
 from ..scene import Field
 
@@ -63,15 +63,10 @@ class Measure:
 # -- geometry and physics of a scene ------------------------------------------------------------
 
 def body_area(body):
-    """The area of one [[body]] (shoelace formula for the polygons)."""
-    p = body.params
+    """The area of one [[body]] (the shoelace formula for the polygonal ones)."""
     if body.shape == "disk":
-        return math.pi * p["radius"] ** 2
-    if body.shape == "box":
-        return (p["max"][0] - p["min"][0]) * (p["max"][1] - p["min"][1])
-    if body.shape == "regular_polygon":
-        return 0.5 * p["sides"] * p["circumradius"] ** 2 * math.sin(2 * math.pi / p["sides"])
-    v = np.array(p["vertices"])
+        return math.pi * body.params["radius"] ** 2
+    v = _polygon(body)
     return 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
 
 
@@ -300,26 +295,15 @@ def _fluid_heights(scene):
     """(top, bottom) y of the fluid bodies as given."""
     tops, bottoms = [], []
     for body in scene.bodies:
-        p = body.params
         if body.shape == "disk":
-            tops.append(p["center"][1] + p["radius"])
-            bottoms.append(p["center"][1] - p["radius"])
-        elif body.shape == "box":
-            tops.append(p["max"][1])
-            bottoms.append(p["min"][1])
+            y, r = body.params["center"][1], body.params["radius"]
+            tops.append(y + r)
+            bottoms.append(y - r)
         else:
-            y = _polygon_y(body)
+            y = _polygon(body)[:, 1]
             tops.append(y.max())
             bottoms.append(y.min())
     return max(tops), min(bottoms)
-
-
-def _polygon_y(body):
-    p = body.params
-    if body.shape == "polygon":
-        return np.array(p["vertices"])[:, 1]
-    angle = np.radians(p["rotation"]) + 2 * np.pi * np.arange(p["sides"]) / p["sides"]
-    return p["center"][1] + p["circumradius"] * np.sin(angle)
 
 
 def _hydrostatic_needs(scene, options):

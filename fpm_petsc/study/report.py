@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 
+from ..plotting import _pyplot
 from .spec import RESOLUTION_KEYS
 
 PARTICLE_KINDS = ("fluid", "wall", "inflow", "outflow", "total")
@@ -22,12 +23,14 @@ def particles(summary):
 
 
 def ms_per_step(record):
+    """Wall milliseconds per step of a variant's run (NaN without a summary)."""
     summary = record.outcome.summary
     return 1e3 * record.wall_seconds() / summary["steps"] if summary and summary.get("steps") \
         else math.nan
 
 
 def _measured(records):
+    """The records with an error: completed and measured."""
     return [r for r in records if r.status == "completed" and math.isfinite(r.error)]
 
 
@@ -64,6 +67,7 @@ def fitted_slope(x, y):
 
 
 def format_value(value):
+    """A varied value as study.csv and study.md show it."""
     if isinstance(value, bool):
         return "true" if value else "false"
     return str(value)
@@ -101,15 +105,6 @@ def write_csv(path, table):
         writer = csv.DictWriter(f, fieldnames=list(table[0]))
         writer.writeheader()
         writer.writerows(table)
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _log_axes(ax, xlabel, ylabel):

@@ -44,7 +44,7 @@ def _summary(directory):
         return None
 
 
-def _record(directory):
+def _run_record(directory):
     try:
         with open(os.path.join(directory, "run.json")) as f:
             return json.load(f)
@@ -120,7 +120,7 @@ def run_variant(study, variant, output):
     summary = completed_summary(directory, variant, study.target, study.ranks)
     if summary:
         return Outcome("completed", True, "", summary,
-                       _record(directory).get("seconds", math.nan))
+                       _run_record(directory).get("seconds", math.nan))
     shutil.rmtree(directory, ignore_errors=True)
     os.makedirs(directory)
     with open(os.path.join(directory, study.target.file_name), "w", encoding="utf-8") as f:
