@@ -33,10 +33,12 @@ class Outcome:
 
 
 def run_directory(output, variant):
+    """DIR/runs/<variant>/."""
     return os.path.join(output, "runs", variant.name)
 
 
 def _summary(directory):
+    """summary.json of the run in the directory (None without one)."""
     try:
         with open(os.path.join(directory, "summary.json")) as f:
             return json.load(f)
@@ -45,6 +47,7 @@ def _summary(directory):
 
 
 def _run_record(directory):
+    """run.json of the last run in the directory ({} without one)."""
     try:
         with open(os.path.join(directory, "run.json")) as f:
             return json.load(f)
