@@ -108,8 +108,15 @@ def write_csv(path, table):
 
 
 def _log_axes(ax, xlabel, ylabel):
+    """Log-log axes whose tick labels are plain numbers (a range within a decade labels its
+    minor ticks, which "2.6 x 10^2" labels would overlap)."""
+    from matplotlib.ticker import LogFormatter
+
     ax.set_xscale("log")
     ax.set_yscale("log")
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_formatter(LogFormatter())
+        axis.set_minor_formatter(LogFormatter(labelOnlyBase=False))
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3, which="both")
