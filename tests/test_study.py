@@ -150,6 +150,13 @@ def test_unquoted_dotted_keys_mean_the_same_as_quoted_ones(tmp_path):
     assert [v.text for v in quoted.variants] == [v.text for v in unquoted.variants]
 
 
+def test_every_example_study_file_is_valid():
+    paths = glob.glob(os.path.join(ROOT, "studies", "*.toml"))
+    assert len(paths) >= 2
+    for path in paths:
+        assert len(load_study(path).variants) >= 2, path
+
+
 def test_the_toml_writer_gives_every_case_back():
     for path in glob.glob(os.path.join(CASES, "*.toml")):
         with open(path, "rb") as f:
