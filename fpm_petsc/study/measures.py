@@ -82,6 +82,7 @@ def laplace_pressure(scene):
 
 
 def _free_drop(scene, options):
+    """Laplace's law holds for a drop with surface tension and nothing else acting."""
     if scene.fluid["surface_tension"] <= 0:
         return "needs fluid.surface_tension > 0"
     if any(scene.fluid["gravity"]) or scene.walls or scene.boundaries:
@@ -90,6 +91,7 @@ def _free_drop(scene, options):
 
 
 def _diagnostics(run, *columns):
+    """The run's diagnostics.csv, which must have the given columns."""
     d = read_diagnostics(run.directory)
     missing = [c for c in columns if c not in d]
     if missing:
@@ -167,6 +169,7 @@ def oscillating_drop(run, options):
 
 
 def _reference_csv(name):
+    """The rows of a reference data file (its 3 comment lines and header skipped)."""
     for directory in REFERENCE_DIRS:
         path = os.path.join(directory, name)
         if os.path.exists(path):
@@ -198,6 +201,7 @@ def dam_break_front(run, options):
 
 
 def _dam_break_needs(scene, options):
+    """The column of Martin & Moyce's n^2 = 2 experiment, under gravity."""
     if not any(scene.fluid["gravity"]):
         return "needs gravity"
     if scene.bodies[0].shape != "box":
@@ -259,6 +263,7 @@ def _profile_errors(snap, lo, hi, y0, H, Q):
 
 
 def _poiseuille_needs(scene, options):
+    """A box channel along x fed by an inflow."""
     inflows = [b for b in scene.boundaries if b.kind == "inflow"]
     if not inflows or scene.bodies[0].shape != "box":
         return "needs a box of fluid (the first [[body]]) fed by an inflow [[boundary]]"
@@ -307,6 +312,7 @@ def _fluid_heights(scene):
 
 
 def _hydrostatic_needs(scene, options):
+    """A tank under gravity along -y whose snapshots hold the pressure."""
     g = scene.fluid["gravity"]
     if g[0] != 0 or g[1] >= 0:
         return "needs gravity along -y"
@@ -347,6 +353,7 @@ def self_reference(run, options):
 
 
 def _always(settings, options):
+    """Any variant suits."""
     return None
 
 

@@ -101,6 +101,7 @@ def rows(study, records):
 
 
 def write_csv(path, table):
+    """The rows (dicts with the same keys) as a CSV file with a header."""
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(table[0]))
         writer.writeheader()
@@ -123,6 +124,7 @@ def _log_axes(ax, xlabel, ylabel):
 
 
 def _save(fig, output, name):
+    """Write the figure to output/name and close it; the name."""
     fig.tight_layout()
     fig.savefig(os.path.join(output, name), dpi=100)
     _pyplot().close(fig)

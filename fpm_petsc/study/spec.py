@@ -65,6 +65,7 @@ class SceneTarget:
 
     @staticmethod
     def parse(text, path):
+        """The Scene of a variant's text."""
         return parse(text, path)
 
     @staticmethod
@@ -87,9 +88,11 @@ class SceneTarget:
 
     @staticmethod
     def resolution(settings):
+        """(spacing, h)."""
         return settings.particles["spacing"], settings.particles["smoothing_length"]
 
     def command(self):
+        """The program run in the variant's directory."""
         return [os.path.join(os.path.dirname(sys.executable), "fpm-petsc"), "run",
                 self.file_name]
 
