@@ -15,14 +15,13 @@ from mpi4py import MPI
 
 @pytest.hookimpl(tryfirst=True)  # before -m selects by marker
 def pytest_collection_modifyitems(config, items):
-    """Tests that compare all ranks with one rank are parallel tests; on one rank they could not
-    fail: deselect them."""
+    """multirank tests are parallel tests; on one rank they could not fail: deselect them."""
     for item in items:
-        if item.get_closest_marker("ranks_compared"):
+        if item.get_closest_marker("multirank"):
             item.add_marker(pytest.mark.parallel)
     if MPI.COMM_WORLD.size > 1:
         return
-    compared = [item for item in items if item.get_closest_marker("ranks_compared")]
+    compared = [item for item in items if item.get_closest_marker("multirank")]
     if compared:
         config.hook.pytest_deselected(items=compared)
         items[:] = [item for item in items if item not in compared]
@@ -48,8 +47,8 @@ def pytest_runtest_makereport(item, call):
 @pytest.hookimpl(trylast=True)
 def pytest_configure(config):
     config.addinivalue_line("markers", "serial: runs only in the serial pass (subprocesses)")
-    config.addinivalue_line("markers", "ranks_compared: compares all ranks with one rank, so "
-                                       "it runs only on several ranks (deselected on one)")
+    config.addinivalue_line("markers", "multirank: could not fail on one rank (it compares all "
+                                       "ranks with one, or needs several): deselected on one")
     config.addinivalue_line("markers", "parallel: about parallel results; make test also runs "
                                        "these on 3 ranks")
     world = MPI.COMM_WORLD

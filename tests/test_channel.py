@@ -68,7 +68,7 @@ def test_channel_reaches_plane_poiseuille_flow(comm, tmp_path):
     assert abs(carried / inflow - 1) < 0.02
 
 
-@pytest.mark.ranks_compared
+@pytest.mark.multirank
 def test_inflow_and_outflow_agree_on_one_and_all_ranks(comm):
     """45 steps (0.12 s): buffer rows enter, are fed and fluid crosses the outflow line."""
     import dataclasses

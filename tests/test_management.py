@@ -69,7 +69,7 @@ def test_a_hole_is_filled_and_a_crowded_pair_merged(comm):
     assert np.isclose(np.linalg.norm(x - [0.51, 0.5], axis=1).min(), 0.0)
 
 
-@pytest.mark.ranks_compared
+@pytest.mark.multirank
 def test_one_and_all_ranks_make_the_same_particles(comm):
     sim, serial = _damaged_drop(comm), _damaged_drop(MPI.COMM_SELF)
     _manage(sim)

@@ -60,7 +60,7 @@ def test_local_iteration_and_krylov_agree(comm, shape, local):
     assert global_max(comm, np.abs(p_local - p_krylov), empty=0.0) <= 1e-3 * case.errors(p_krylov)[0]
 
 
-@pytest.mark.ranks_compared
+@pytest.mark.multirank
 @pytest.mark.parametrize("solver", ["krylov", "local", "sor"])
 def test_same_pressure_per_id_on_one_and_all_ranks(comm, solver):
     rtol = 1e-13 if solver == "krylov" else 1e-12

@@ -38,8 +38,6 @@ ranks = {ranks}
 [vary]
 {vary}
 """
-SUBPROCESS = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="starts mpirun itself: the "
-                                                                "serial pass only")
 TANK = """
 [scene]
 name = "hydrostatic"
@@ -381,13 +379,12 @@ def test_self_measure_against_the_reference_series(tmp_path):
     assert _measure("self", ref.directory, drop, reference=ref).error == 0.0
 
 
+@pytest.mark.multirank
 def test_the_study_command_refuses_to_run_under_mpirun(comm, tmp_path):
     from argparse import Namespace
 
     from fpm_petsc.cli import study
 
-    if comm.size == 1:
-        pytest.skip("needs several ranks")
     args = Namespace(study=str(tmp_path / "study.toml"), output=str(tmp_path / "out"),
                      list=False)
     assert study(comm, args) == 2
@@ -396,7 +393,6 @@ def test_the_study_command_refuses_to_run_under_mpirun(comm, tmp_path):
 
 # -- small studies, run end to end ---------------------------------------------------------------
 
-@SUBPROCESS
 @pytest.mark.serial  # starts mpirun: only in the serial pass of make test
 def test_a_small_study_runs_on_two_ranks_and_a_rerun_keeps_completed_variants(tmp_path):
     study = load_study(_study(tmp_path, ranks=2))
@@ -420,7 +416,6 @@ def test_a_small_study_runs_on_two_ranks_and_a_rerun_keeps_completed_variants(tm
     assert "completed earlier" in lines[-1]
 
 
-@SUBPROCESS
 @pytest.mark.serial
 def test_a_study_on_one_rank_records_a_failed_variant_and_goes_on(tmp_path):
     path = _study(tmp_path, vary='"time.min_dt" = [1.0, 1e-9]')
@@ -438,7 +433,6 @@ def test_a_study_on_one_rank_records_a_failed_variant_and_goes_on(tmp_path):
         assert (output / name).exists(), name
 
 
-@SUBPROCESS
 @pytest.mark.serial
 def test_a_poisson_study_on_two_ranks_measures_the_observed_order(tmp_path):
     path = tmp_path / "poisson.toml"
@@ -454,7 +448,6 @@ def test_a_poisson_study_on_two_ranks_measures_the_observed_order(tmp_path):
     assert observed_orders(study, records)["all variants"] == pytest.approx(2, abs=0.3)
 
 
-@SUBPROCESS
 @pytest.mark.serial
 def test_a_bad_study_file_stops_the_command_with_one_line(tmp_path):
     path = _study(tmp_path, vary='"pressure.solver" = ["cg"]')
