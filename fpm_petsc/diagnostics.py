@@ -26,7 +26,7 @@ COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", 
            "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
            "y_min", "y_max", "front_x", "volume", "pressure_iterations", "pressure_residual",
            "fallback_rows", "particles_added", "particles_removed", "particles_entered",
-           "particles_left", "potential_energy", "surface_energy", "dissipated_energy",
+           "particles_left", "particles_clamped", "filter_damping", "potential_energy", "surface_energy", "dissipated_energy",
            "total_energy", "divergence_max", "divergence_rms", "wall_seconds")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid

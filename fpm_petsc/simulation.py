@@ -22,7 +22,8 @@ from .stepper import Stepper
 from .timers import StageTimers
 from .timestep import TimeStepControl
 
-PARTICLE_COUNTS = ("particles_added", "particles_removed", "particles_entered", "particles_left")
+PARTICLE_COUNTS = ("particles_added", "particles_removed", "particles_entered", "particles_left",
+                   "particles_clamped")
 LOOP_STAGES = ("diagnostics", "output")
 
 
@@ -145,6 +146,7 @@ class Simulation:
                    pressure_residual=info.pressure_residual,
                    fallback_rows=info.fallback_rows, dissipated_energy=self.dissipated,
                    divergence_max=info.divergence_max, divergence_rms=info.divergence_rms,
+                   filter_damping=info.filter_damping,
                    wall_seconds=wall)
         for name in PARTICLE_COUNTS:
             row[name] = getattr(info, name)
@@ -200,12 +202,13 @@ class Accuracy:
     """How accurate the run was, without a reference (for summary.json): the largest and the
     mean RMS of the divergence the projection leaves (|div v| dt, a step's relative volume
     error), the largest true residual of the pressure solves, the most fallback stencil rows of
-    a step."""
+    a step, the largest share of sum |v|^2 the velocity filter took in a step."""
 
     def __init__(self):
         self.steps = 0
         self.values = {"divergence_max": 0.0, "divergence_rms_mean": 0.0,
-                       "pressure_residual_max": 0.0, "fallback_rows_max": 0}
+                       "pressure_residual_max": 0.0, "fallback_rows_max": 0,
+                       "filter_damping_max": 0.0}
 
     def update(self, row):
         v = self.values
@@ -214,6 +217,7 @@ class Accuracy:
         v["divergence_rms_mean"] += (row["divergence_rms"] - v["divergence_rms_mean"]) / self.steps
         v["pressure_residual_max"] = max(v["pressure_residual_max"], row["pressure_residual"])
         v["fallback_rows_max"] = max(v["fallback_rows_max"], row["fallback_rows"])
+        v["filter_damping_max"] = max(v["filter_damping_max"], row["filter_damping"])
 
     def summary(self):
         return dict(self.values)

@@ -55,6 +55,8 @@ class StepInfo:
     particles_removed: int = 0  # by management (merges)
     particles_entered: int = 0  # through inflow boundaries
     particles_left: int = 0  # through outflow boundaries
+    particles_clamped: int = 0  # pushed back from a wall
+    filter_damping: float = 0.0  # the share of the fluid's sum |v|^2 the velocity filter took
     divergence_max: float = 0.0  # of |div v| dt over the fluid after the correction
     divergence_rms: float = 0.0
     dissipation: np.ndarray = None  # 2 mu D : D of the owned particles (viscosity), or None

@@ -12,6 +12,7 @@ those modes).
 import numpy as np
 
 from ..geometry import FLUID
+from ..parallel import global_sum
 from .base import Part
 
 
@@ -20,19 +21,28 @@ class VelocityFilter(Part):
     physical = False
     stages = {"after_correction": "filter"}
 
-    def __init__(self, epsilon, physics):
+    def __init__(self, comm, epsilon, physics):
+        self.comm = comm
         self.epsilon = epsilon
         self.physics = physics
+        self.damping = 0.0  # the share of sum |v|^2 over the fluid the last step's filter took
 
     @classmethod
     def from_scene(cls, scene, setup):
         epsilon = scene.particles["velocity_filter"]
-        return cls(epsilon, setup.physics) if epsilon > 0 else None
+        return cls(setup.comm, epsilon, setup.physics) if epsilon > 0 else None
 
     def after_correction(self, flow):
         ph, state, view = self.physics, flow.state, flow.view
         fit = view.fluid_fit(ph.h, ph.alpha, flow.ops.min_eig, ph.fallback_eigenvalue)
         v = state["v"]
         smooth = fit.values @ view.extend(v)
-        filtered = (state["kind"] == FLUID) & fit.good
+        fluid = state["kind"] == FLUID
+        filtered = fluid & fit.good
         state.arrays["v"] = np.where(filtered[:, None], v - self.epsilon * (v - smooth), v)
+        before = global_sum(self.comm, (v[fluid] ** 2).sum())
+        after = global_sum(self.comm, (state["v"][fluid] ** 2).sum())
+        self.damping = 1.0 - after / before if before > 0 else 0.0
+
+    def report(self, state, info):
+        info.filter_damping = self.damping

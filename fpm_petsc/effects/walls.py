@@ -18,7 +18,7 @@
 import numpy as np
 
 from ..geometry import FLUID, WALL, nearest_wall, wall_id_starts
-from ..parallel import first_given
+from ..parallel import first_given, global_count
 from ..surface import detect
 from ..wls import NEUMANN
 from .base import Part
@@ -69,20 +69,18 @@ class Walls(Part):
 
     def after_move(self, state):
         """Push the fluid particles that came within CLEARANCE spacings of a wall, or behind
-        it, back along the wall normal; their velocity into the wall is removed."""
+        it, back along the wall normal; their velocity into the wall is removed. Returns the
+        number pushed on all ranks (collective)."""
         fluid = np.flatnonzero(state["kind"] == FLUID)
-        if not len(fluid):
-            return {}
         x, v = state["x"], state["v"]
         behind, _, normal = nearest_wall(self.walls, x[fluid])
         limit = -CLEARANCE * self.physics.spacing
         push = behind > limit
-        if push.any():
-            k = fluid[push]
-            x[k] -= (behind[push] - limit)[:, None] * normal[push]
-            vn = np.einsum("ij,ij->i", v[k], normal[push])
-            v[k] -= np.maximum(vn, 0.0)[:, None] * normal[push]
-        return {}
+        k = fluid[push]
+        x[k] -= (behind[push] - limit)[:, None] * normal[push]
+        vn = np.einsum("ij,ij->i", v[k], normal[push])
+        v[k] -= np.maximum(vn, 0.0)[:, None] * normal[push]
+        return {"particles_clamped": global_count(self.comm, push)}
 
     def inactive(self, state, view):
         active = covered_by_fluid(state, view) & ~self._exposed(state, view)
