@@ -15,7 +15,8 @@ the standard library, so any python3 can import it, e.g. a benchmark script of t
 Timings leave PySPH's one-time compilation out: the driver calls the example's
 ``Application.setup`` (which compiles or loads the cached kernels) and times ``solve()`` alone,
 the interval PySPH itself prints as "Run took". ``wall_seconds`` is that wall time,
-``cpu_seconds`` the process CPU time over it (steadier on a shared machine).
+``cpu_seconds`` the process CPU time over it (steadier on a shared machine); ``repeat=N`` runs
+N times and keeps the smallest of each.
 
 The runs (exactly the examples' command lines, run as ``python -m MODULE ARGS``):
 
@@ -129,6 +130,21 @@ def run_example(module, args, analyse=None, cpu=0, timeout=None, log=None):
     return result
 
 
+def _best_of(repeat, run):
+    """Call run() repeat times (>= 1); return the first result with the smallest wall and CPU
+    times of all (each run is deterministic, only its timing varies), and every timing."""
+    results = [run() for _ in range(max(1, int(repeat)))]
+    r = results[0]
+    r["wall_seconds_all"] = [x["wall_seconds"] for x in results]
+    r["cpu_seconds_all"] = [x["cpu_seconds"] for x in results]
+    r["wall_seconds"] = min(r["wall_seconds_all"])
+    r["cpu_seconds"] = min(r["cpu_seconds_all"])
+    r["seconds_per_step"] = r["wall_seconds"] / max(1, r["steps"])
+    r["us_per_particle_step"] = 1e6 * r["wall_seconds"] / max(
+        1, r["steps"] * sum(r["particles"].values()))
+    return r
+
+
 def _interp(x, xs, ys):
     """Linear interpolation of (xs, ys), xs increasing, clamped at the ends (as numpy.interp)."""
     if x <= xs[0]:
@@ -142,8 +158,8 @@ def _interp(x, xs, ys):
 
 def martin_moyce(t_max=3.0):
     """Martin & Moyce (1952), n^2 = 2: [(T, x/a)] with T <= t_max, from the project's copy."""
-    for d in (os.path.join(ROOT, "scripts", "reference"), os.path.join(ROOT, "..", "shared", "data"),
-              "/work/shared/data"):
+    for d in (os.path.join(ROOT, "scripts", "reference"),
+              os.path.join(ROOT, "..", "shared", "data"), "/work/shared/data"):
         path = os.path.join(d, MM_FILE)
         if os.path.exists(path):
             break
@@ -171,13 +187,16 @@ def front_rms(T, Z, t_max=3.0):
 
 
 def dam_break(output_dir=None, tf=0.7, scheme="wcsph", pfreq=20, cpu=0, extra_args=(),
-              timeout=None, log=None):
+              timeout=None, log=None, repeat=1):
     """PySPH's 2D dam break (pysph.examples.dam_break_2d) on one core.
 
     Without output_dir: ``--scheme SCHEME --tf TF --disable-output``, the timing run (PySPH
     writes only its log and info file, into a temporary folder removed afterwards).
     With output_dir: ``... --pfreq PFREQ -d OUTPUT_DIR`` (the output files cost a little time),
     and the front against Martin & Moyce.
+
+    repeat: run that many times and report the smallest times (wall_seconds_all, cpu_seconds_all
+    hold each run's). extra_args: more of the example's options (e.g. ["--max-steps", "10"]).
 
     Returns a dict: wall_seconds, cpu_seconds (of the solve alone), setup_seconds (includes the
     one-time compilation), steps, particles (fluid), particles_total, particles_by_array, h, dx,
@@ -195,9 +214,10 @@ def dam_break(output_dir=None, tf=0.7, scheme="wcsph", pfreq=20, cpu=0, extra_ar
         args += ["--pfreq", str(int(pfreq)), "-d", os.path.abspath(output_dir)]
     args += list(extra_args)
     try:
-        r = run_example("pysph.examples.dam_break_2d", args,
-                        analyse=None if output_dir is None else "dam_break",
-                        cpu=cpu, timeout=timeout, log=log)
+        r = _best_of(repeat, lambda: run_example(
+            "pysph.examples.dam_break_2d", args,
+            analyse=None if output_dir is None else "dam_break", cpu=cpu, timeout=timeout,
+            log=log))
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -215,16 +235,18 @@ def dam_break(output_dir=None, tf=0.7, scheme="wcsph", pfreq=20, cpu=0, extra_ar
 
 
 def taylor_green(nx=50, tf=2.0, scheme="edac", re=100.0, perturb=0.0, output_dir=None, cpu=0,
-                 extra_args=(), timeout=None, log=None):
+                 extra_args=(), timeout=None, log=None, repeat=1):
     """PySPH's Taylor-Green vortex (pysph.examples.taylor_green) on one core: L = 1, U = 1,
     periodic unit square, nx x nx lattice particles (perturb = 0: none), h = dx, fixed dt =
     0.25 h / (c0 + U) with c0 = 10 (weakly compressible schemes), to t = tf.
 
     ``--scheme SCHEME --nx NX --re RE --tf TF -d DIR`` (with --perturb when nonzero); the output
     files (every 100 steps and at tf) go to output_dir, or a temporary folder removed
-    afterwards. Returns a dict: wall_seconds, cpu_seconds (solve alone), l1_error and
-    decay_error at the last output (t = tf), history (t, l1, decay, ... per output file),
-    particles, steps, dt, h, command.
+    afterwards. repeat, extra_args: as dam_break.
+
+    Returns a dict: wall_seconds, cpu_seconds (solve alone), l1_error and decay_error at the
+    last output (t_error = tf), history (t, n, l1, decay, peak speed, kinetic energy per output
+    file), particles, steps, dt, h, dx, command.
     """
     tmp = None
     if output_dir is None:
@@ -236,8 +258,9 @@ def taylor_green(nx=50, tf=2.0, scheme="edac", re=100.0, perturb=0.0, output_dir
         args += ["--perturb", repr(float(perturb))]
     args += ["-d", os.path.abspath(output_dir)] + list(extra_args)
     try:
-        r = run_example("pysph.examples.taylor_green", args, analyse="taylor_green", cpu=cpu,
-                        timeout=timeout, log=log)
+        r = _best_of(repeat, lambda: run_example(
+            "pysph.examples.taylor_green", args, analyse="taylor_green", cpu=cpu,
+            timeout=timeout, log=log))
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -284,6 +307,8 @@ def main(argv=None):
     parser.add_argument("--cpu", default="0", help="core for taskset; 'none' for no pinning")
     parser.add_argument("--full", action="store_true", help="print the per-output lists too")
     parser.add_argument("--log", help="write PySPH's own output to this file")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="run each that many times, report the smallest times")
     opts = parser.parse_args(argv)
     cpu = None if opts.cpu == "none" else int(opts.cpu)
     show = (lambda r: r) if opts.full else _summary
@@ -291,18 +316,21 @@ def main(argv=None):
         out = warm(cpu)
     elif opts.what == "dam-break":
         out = show(dam_break(opts.output, opts.tf or 0.7, opts.scheme or "wcsph", opts.pfreq,
-                             cpu, log=opts.log))
+                             cpu, log=opts.log, repeat=opts.repeat))
     elif opts.what == "taylor-green":
         out = show(taylor_green(opts.nx, opts.tf or 2.0, opts.scheme or "edac",
-                                output_dir=opts.output, cpu=cpu, log=opts.log))
+                                output_dir=opts.output, cpu=cpu, log=opts.log,
+                                repeat=opts.repeat))
     else:
         base = opts.output or tempfile.mkdtemp(prefix="pysph_peers_")
         out = {
-            "dam_break_timing": show(dam_break(None, 0.7, "wcsph", cpu=cpu)),
+            "dam_break_timing": show(dam_break(None, 0.7, "wcsph", cpu=cpu, repeat=opts.repeat)),
             "dam_break_front": show(dam_break(os.path.join(base, "dam_break"), 0.7, "wcsph",
                                               opts.pfreq, cpu)),
-            "taylor_green_edac": show(taylor_green(opts.nx, 2.0, "edac", cpu=cpu)),
-            "taylor_green_tvf": show(taylor_green(opts.nx, 2.0, "tvf", cpu=cpu)),
+            "taylor_green_edac": show(taylor_green(opts.nx, 2.0, "edac", cpu=cpu,
+                                                   repeat=opts.repeat)),
+            "taylor_green_tvf": show(taylor_green(opts.nx, 2.0, "tvf", cpu=cpu,
+                                                  repeat=opts.repeat)),
         }
     json.dump(out, sys.stdout, indent=1)
     print()
