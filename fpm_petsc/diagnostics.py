@@ -1,9 +1,8 @@
 """The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks.
 
-Mass-weighted sums give each fluid particle its own volume: the area of the fluid's Delaunay
-triangles (fluid_triangles) shared equally among each triangle's fluid corners, so that the
-volumes add up to the `volume` column (a particle in no such triangle, a lone droplet, counts
-its spacing squared). With m_i = rho V_i:
+Each particle carries its mass m_i (start.weigh: rho times its own first volume, its share of
+the fluid's Delaunay triangles, fluid_triangles, particle_volumes; particle management moves
+mass between particles and keeps the total). With them:
 
     momentum P = sum m_i v_i, kinetic energy K = sum m_i |v_i|^2 / 2,
     angular momentum L = sum m_i (r_i x v_i), r_i = x_i - (sum m_i x_i) / (sum m_i),
@@ -11,7 +10,7 @@ its spacing squared). With m_i = rho V_i:
     surface energy S = sigma * (length of the free surface: the fluid-fluid edges of the fluid
     triangles that belong to one triangle only),
     total energy E = K + U + S; dissipated energy D = int Phi dt with the viscous dissipation
-    Phi = sum V_i 2 mu D_i : D_i (D the strain rate; the viscosity part gives 2 mu D : D).
+    Phi = sum (m_i / rho) 2 mu D_i : D_i (D the strain rate; the viscosity part gives 2 mu D : D).
 
 Without viscosity, impacts or numerical losses E + D stays at its first value; the run's summary
 reports how far it rose above it.
@@ -43,8 +42,7 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
     n = global_count(comm, fluid)
     triangles, areas = fluid_triangles(state, view, physics.spacing)
-    volume_of = particle_volumes(state, view, triangles, areas, physics.spacing)
-    mass = physics.rho * volume_of[fluid]
+    mass = state["mass"][fluid]
     total_mass = global_sum(comm, mass.sum())
     momentum = global_sum(comm, mass @ v if len(v) else np.zeros(2))
     centre = global_sum(comm, mass @ x if len(x) else np.zeros(2)) / max(total_mass, 1e-300)
@@ -54,7 +52,7 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     surface = sigma * surface_length(comm, state, view, triangles) if sigma > 0 else 0.0
     rate = 0.0
     if dissipation is not None:
-        rate = global_sum(comm, volume_of[fluid] @ dissipation[fluid])
+        rate = global_sum(comm, mass @ dissipation[fluid]) / physics.rho
     fluid_neighbours = view.count_neighbours(view.fluid_l)[fluid]
     return {
         "n_fluid": n,
@@ -66,7 +64,7 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
         "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
         "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
         "front_x": global_max(comm, x[fluid_neighbours >= FRONT_NEIGHBOURS, 0], empty=np.nan),
-        "volume": global_sum(comm, volume_of[fluid].sum()),
+        "volume": fluid_volume(comm, state, view, triangles, areas),
         "potential_energy": potential, "surface_energy": surface,
         "total_energy": kinetic + potential + surface,
         "dissipation_rate": rate,
@@ -93,6 +91,13 @@ def fluid_triangles(state, view, spacing):
     areas = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
                          - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
     return tri[keep], areas
+
+
+def fluid_volume(comm, state, view, triangles, areas):
+    """The area of the fluid triangles, each counted by the owner of its lowest-id corner
+    (collective)."""
+    lowest = triangles[np.arange(len(triangles)), np.argmin(view.ids[triangles], axis=1)]
+    return global_sum(comm, areas[lowest < state.n].sum())
 
 
 def particle_volumes(state, view, triangles, areas, spacing):

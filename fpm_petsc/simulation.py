@@ -17,7 +17,7 @@ from .parallel import global_count, global_max
 from .pressure import make_solver
 from .scene import SceneError
 from .signals import SignalFlag, signal_name
-from .start import initial_state, restart_state, step_parts
+from .start import initial_state, restart_state, step_parts, weigh
 from .stepper import Stepper
 from .timers import StageTimers
 from .timestep import TimeStepControl
@@ -52,6 +52,7 @@ class Simulation:
         if message:
             raise SceneError(scene.path, "particles",
                              message + " (raise smoothing_length or lower spacing)")
+        weigh(comm, self.state, self.stepper.views.current(self.state), self.physics)
         for part in self.parts if self.restarted else ():
             part.restore(meta)
         self.time_step_control = TimeStepControl(comm, scene.time, self.physics.h, self.parts)

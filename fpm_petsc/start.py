@@ -3,11 +3,13 @@ parts of the step the scene calls for, and the checks that stop a bad scene befo
 step."""
 import numpy as np
 
+from .diagnostics import fluid_triangles, particle_volumes
 from .effects import Setup, parts_for
-from .geometry import FLUID, _winding_inside, body_id_starts, closed_loops, initial_particles
-from .geometry import nearest_wall
+from .geometry import (FLUID, INFLOW, _winding_inside, body_id_starts, closed_loops,
+                       initial_particles, nearest_wall)
 from .io.checkpoint import read_checkpoint
-from .parallel import RCB, first_given, global_all, global_count, global_max, migrate
+from .parallel import (RCB, first_given, global_all, global_any, global_count, global_max,
+                       migrate)
 from .physics import Physics
 from .scene import SceneError
 from .state import STATE_FIELDS, State
@@ -24,7 +26,8 @@ def initial_state(comm, scene):
     if failure is not None:
         raise SceneError(scene.path, *failure)
     n = len(part.ids)
-    arrays = dict(part.arrays(), free_surface=np.zeros(n, dtype=bool), curvature=np.zeros(n))
+    arrays = dict(part.arrays(), free_surface=np.zeros(n, dtype=bool), curvature=np.zeros(n),
+                  mass=np.zeros(n))  # weighed once the free surface is known (weigh())
     _check_bodies(comm, scene, arrays)
     rcb = RCB.build(comm, arrays["x"])
     next_id = int(global_max(comm, arrays["ids"] + 1, empty=0))
@@ -32,11 +35,14 @@ def initial_state(comm, scene):
 
 
 def restart_state(comm, path):
-    """(state, decomposition, meta) from a checkpoint (collective)."""
+    """(state, decomposition, meta) from a checkpoint (collective). A checkpoint written before
+    particles carried their mass has none: the masses are all zero then (weigh() them)."""
     try:
-        arrays, meta, rcb = read_checkpoint(comm, path, STATE_FIELDS)
+        arrays, meta, rcb = read_checkpoint(comm, path, STATE_FIELDS, optional=("mass",))
     except (OSError, KeyError) as error:
         raise SceneError(path, "", f"cannot be read as a checkpoint ({error})") from None
+    if "mass" not in arrays:
+        arrays["mass"] = np.zeros(len(arrays["ids"]))
     # Checkpoints written before particle management have no next_id: any unused id does.
     next_id = int(meta["next_id"]) if "next_id" in meta else \
         int(global_max(comm, arrays["ids"] + 1, empty=0))
@@ -76,3 +82,19 @@ def _check_bodies(comm, scene, arrays):
             raise SceneError(scene.path, "body", f"fluid lies behind a wall (up to {worst:.3g} "
                                                  "beyond it): bodies must be on the walls' "
                                                  "fluid side (on the left walking along them)")
+
+
+def weigh(comm, state, view, physics):
+    """Give the particles their masses, where they have none yet (collective): each fluid
+    particle rho times its own volume (its share of the fluid's Delaunay triangles,
+    diagnostics.particle_volumes, on the view of its positions with the free surface known),
+    each inflow buffer particle rho spacing^2 (its rows lie a spacing apart), the others 0.
+    From then on the particles carry their masses (management moves mass between them)."""
+    if global_any(comm, state["mass"].any()):
+        return
+    triangles, areas = fluid_triangles(state, view, physics.spacing)
+    volumes = particle_volumes(state, view, triangles, areas, physics.spacing)
+    kind = state["kind"]
+    mass = np.where(kind == FLUID, physics.rho * volumes, 0.0)
+    mass[kind == INFLOW] = physics.rho * physics.spacing ** 2
+    state.arrays["mass"] = mass

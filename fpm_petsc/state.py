@@ -3,7 +3,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-STATE_FIELDS = ("x", "v", "p", "kind", "normal", "ids", "free_surface", "curvature")
+STATE_FIELDS = ("x", "v", "p", "kind", "normal", "ids", "free_surface", "curvature", "mass")
 
 
 @dataclass

@@ -37,11 +37,13 @@ def _damaged_drop(comm, velocity=lambda x: np.zeros_like(x), pressure=lambda x: 
         extra = {"x": np.array([CROWDED]), "v": np.zeros((1, 2)), "p": np.zeros(1),
                  "kind": np.array([FLUID], dtype=state["kind"].dtype), "normal": np.zeros((1, 2)),
                  "ids": np.array([state.next_id]), "free_surface": np.zeros(1, dtype=bool),
-                 "curvature": np.zeros(1)}
+                 "curvature": np.zeros(1), "mass": np.array([0.01])}
         state.arrays = {k: np.concatenate([v, extra[k]]) for k, v in state.arrays.items()}
     state.next_id += 1
     state.arrays["v"] = velocity(state["x"])
     state.arrays["p"] = pressure(state["x"])
+    state.arrays["mass"] = np.where(state["kind"] == FLUID, 0.01, 0.0)  # the lattice's spacing^2
+    sim.stepper.views.forget()  # the particles changed
     return sim
 
 
@@ -105,3 +107,20 @@ def test_management_can_be_switched_off(comm, tmp_path):
     sim = Simulation(comm, scene, output=comm.bcast(str(tmp_path)), quiet=True)
     assert sim.stepper.part("management") is None
     assert "management" not in sim.stepper.stage_names()
+
+
+def test_management_keeps_the_mass_and_a_merge_the_momentum(comm):
+    """The fills take their mass from their corners; the merge keeps its pair's mass and
+    momentum (a uniform velocity field: the fill's interpolation is exact for it too)."""
+    from fpm_petsc.parallel import global_sum
+
+    sim = _damaged_drop(comm, velocity=lambda x: np.tile([0.3, -0.7], (len(x), 1)))
+    mass, state = sim.state["mass"], sim.state
+    before = global_sum(comm, mass.sum()), global_sum(comm, mass @ state["v"])
+    changes = _manage(sim)
+    assert changes.added >= 1 and changes.removed == 1
+    after = global_sum(comm, sim.state["mass"].sum()), global_sum(comm, sim.state["mass"] @
+                                                                  sim.state["v"])
+    assert after[0] == pytest.approx(before[0], rel=1e-12)
+    assert np.allclose(after[1], before[1], rtol=1e-12)
+    assert global_sum(comm, (sim.state["mass"] <= 0).sum() * 1.0) == 0

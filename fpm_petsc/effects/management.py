@@ -7,11 +7,17 @@ The smoothing length stays as the scene gave it, so the cloud is kept at about i
   `fill_edge` dx and at least one fluid corner that is not on the free surface, the candidate
   point is the circumcentre (acute triangles) or the middle of the longest edge (obtuse ones,
   whose circumcentre lies outside them). Where its nearest particle is farther than `fill_gap` dx
-  (and a wall or open boundary line farther than half a spacing, on the fluid side) a fluid particle is added, the largest gaps first and
-  none within `fill_gap` dx of another new one. Its v and p are the weighted linear least-squares
-  fit of its fluid neighbours within h (the first-order WLS fit).
-- *merge*: fluid pairs closer than `merge_distance` dx become one particle at their midpoint with
-  their mean velocity and pressure, the closest pairs first, each particle in one pair at most.
+  (and a wall or open boundary line farther than half a spacing, on the fluid side) a fluid
+  particle is added, the largest gaps first and none within `fill_gap` dx of another new one
+  nor in a triangle with a corner that merges now. Its v and p are the weighted linear
+  least-squares fit of its fluid neighbours within h (the first-order WLS fit); its mass is
+  FILL_SHARE of each corner's, which the corners give up.
+- *merge*: fluid pairs closer than `merge_distance` dx become one particle with their mass at
+  their centre of mass, with the velocity that keeps their momentum and their mean pressure,
+  the closest pairs first, each particle in one pair at most.
+
+The total mass stays as it is; a merge keeps the momentum, a fill changes it by how far the
+new particle's interpolated velocity is from its corners'.
 
 Each rank proposes the candidates it owns (a triangle belongs to the owner of its lowest-id
 corner, a pair to the owner of its lower id); the few candidates of all ranks are gathered and
@@ -28,6 +34,8 @@ from ..kernels.taylor import linear_fit, weight
 from ..parallel import gathered, global_count
 from ..surface import SURFACE_TOLERANCE, beyond_surface
 from .base import Part
+
+FILL_SHARE = 0.25  # of each corner's mass goes to the particle that fills its triangle's hole
 
 
 @dataclass(frozen=True)
@@ -97,30 +105,35 @@ def manage(comm, state, local, settings, physics, walls):
     normal_l = local.extend(state["normal"])
     v_l, p_l = local.extend(state["v"]), local.extend(state["p"])
 
-    fills = _fill_candidates(x_l, local.triangles(), ids_l, fluid_l, surface_l, normal_l, state.n,
-                             settings, dx, walls)
-    fills = _choose_fills(comm, fills, settings.fill_gap * dx)
+    m_l = local.extend(state["mass"])
     pairs = _merge_candidates(x_l, ids_l, fluid_l, state.n, settings.merge_distance * dx)
     pairs = _choose_pairs(comm, pairs)
+    merging = {i for pair in pairs for i in pair}
+    fills = _fill_candidates(x_l, local.triangles(), ids_l, fluid_l, surface_l, normal_l, state.n,
+                             settings, dx, walls)
+    fills = _choose_fills(comm, fills, settings.fill_gap * dx, merging)
 
     arrays = state.arrays
-    local_index = {int(i): k for k, i in enumerate(ids_l)} if pairs else {}
+    local_index = {int(i): k for k, i in enumerate(ids_l)} if pairs or fills else {}
     for low, high in pairs:
         a, b = local_index.get(low, -1), local_index.get(high, -1)
-        if 0 <= a < state.n and b >= 0:  # the lower id is owned here: it becomes the midpoint
-            arrays["x"][a] = 0.5 * (x_l[a] + x_l[b])
-            arrays["v"][a] = 0.5 * (v_l[a] + v_l[b])
-            arrays["p"][a] = 0.5 * (p_l[a] + p_l[b])
-            arrays["free_surface"][a] |= surface_l[b]
+        if 0 <= a < state.n and b >= 0:  # the lower id is owned here: it becomes the pair
+            _merge_into(arrays, a, b, x_l, v_l, p_l, m_l, surface_l)
     gone = np.isin(state["ids"], np.array([high for _, high in pairs], dtype=np.int64))
     removed = global_count(comm, gone)
 
+    for fill in fills:  # each corner gives FILL_SHARE of its mass to the new particle
+        for corner in fill[2]:
+            k = local_index.get(corner, -1)
+            if 0 <= k < state.n:
+                arrays["mass"][k] -= FILL_SHARE * m_l[k]
     mine = [f for f in fills if f[3] == comm.rank]
     new_x = np.array([f[0] for f in mine], dtype=np.float64).reshape(-1, 2)
     new_ids = np.array([state.next_id + f[4] for f in mine], dtype=np.int64)
     new_v, new_p = _interpolate(new_x, x_l, fluid_l, v_l, p_l, physics)
+    new_m = np.array([FILL_SHARE * sum(m_l[local_index[c]] for c in f[2]) for f in mine])
     n_new = len(new_x)
-    extra = {"x": new_x, "v": new_v, "p": new_p, "ids": new_ids,
+    extra = {"x": new_x, "v": new_v, "p": new_p, "ids": new_ids, "mass": new_m.reshape(n_new),
              "kind": np.full(n_new, FLUID, dtype=arrays["kind"].dtype),
              "normal": np.zeros((n_new, 2)), "free_surface": np.zeros(n_new, dtype=bool),
              "curvature": np.zeros(n_new)}
@@ -128,6 +141,18 @@ def manage(comm, state, local, settings, physics, walls):
     state.append(extra)
     state.next_id += len(fills)
     return Changes(added=len(fills), removed=removed)
+
+
+def _merge_into(arrays, a, b, x_l, v_l, p_l, m_l, surface_l):
+    """Particle a (owned) becomes the pair (a, b): their mass, their centre of mass and the
+    velocity that keeps their momentum, their mean pressure."""
+    mass = m_l[a] + m_l[b]
+    wa, wb = (m_l[a] / mass, m_l[b] / mass) if mass > 0 else (0.5, 0.5)
+    arrays["x"][a] = wa * x_l[a] + wb * x_l[b]
+    arrays["v"][a] = wa * v_l[a] + wb * v_l[b]
+    arrays["p"][a] = 0.5 * (p_l[a] + p_l[b])
+    arrays["mass"][a] = mass
+    arrays["free_surface"][a] |= surface_l[b]
 
 
 def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owned, settings, dx,
@@ -180,13 +205,16 @@ def _circumcentres(c):
     return c[:, 0] + np.stack([ux, uy], axis=1)
 
 
-def _choose_fills(comm, candidates, separation):
+def _choose_fills(comm, candidates, separation, merging=()):
     """The same choice on every rank: [(point, gap, key, rank, order)], the largest gaps first
-    (ties by key), none within `separation` of one chosen before."""
+    (ties by key), none within `separation` of one chosen before, none with a corner in a pair
+    that merges now (the next pass fills it)."""
     every = [(gap, key, point, rank) for rank, (point, gap, key) in gathered(comm, candidates)]
     every.sort(key=lambda c: (-round(c[0], 12), c[1]))
     chosen = []
     for gap, key, point, rank in every:
+        if merging and set(key) & merging:
+            continue
         if all(np.hypot(*(point - other[0])) >= separation for other in chosen):
             chosen.append((point, gap, key, rank, len(chosen)))
     return chosen

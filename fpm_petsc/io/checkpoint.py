@@ -74,9 +74,10 @@ def write_checkpoint(comm, directory, arrays, meta, decomposition, keep):
     return path
 
 
-def read_checkpoint(comm, path, names):
-    """(arrays, meta, decomposition) of this rank from the checkpoint at `path` (collective).
-    Raises OSError or KeyError for a missing or incomplete file."""
+def read_checkpoint(comm, path, names, optional=()):
+    """(arrays, meta, decomposition) of this rank from the checkpoint at `path` (collective):
+    the `names` (those among `optional` only where the file has them). Raises OSError or
+    KeyError for a missing or incomplete file."""
     with h5py.File(path, "r") as f:
         meta = {k: f.attrs[k].item() if hasattr(f.attrs[k], "item") else f.attrs[k]
                 for k in f.attrs}
@@ -88,7 +89,7 @@ def read_checkpoint(comm, path, names):
         else:
             total = int(counts.sum())
             rows = slice(total * comm.rank // comm.size, total * (comm.rank + 1) // comm.size)
-        arrays = {name: f[name][rows] for name in names}
+        arrays = {name: f[name][rows] for name in names if name not in optional or name in f}
         tree = {name: f[f"decomposition/{name}"][()] for name in TREE} if same else None
     if same:
         decomposition = RCB(dim=arrays["x"].shape[1], **tree)
