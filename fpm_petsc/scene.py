@@ -73,6 +73,9 @@ SECTIONS = {
         _f("detect_every", "int", 10, low=1, help="steps between full free-surface searches"),
         _f("fallback_eigenvalue", "float", 2e-4, low=0.0,
            help="below it a stencil falls back to a linear gradient and no Laplacian"),
+        _f("momentum_correction", "bool", True,
+           help="in a fluid with no walls or open boundaries, take out the net force and torque "
+                "the WLS stencils' truncation error adds each step"),
         _f("velocity_filter", "float", 0.05, low=0.0, high=0.5,
            help="each step removes this fraction of the fluid velocity's deviation from its "
                 "quadratic WLS fit through the fluid neighbours (0: off)"),

@@ -255,6 +255,7 @@ class Flow:
         self.physics = physics
         self._parts = parts
         self.fluid = state["kind"] == FLUID
+        self.v_n = state["v"]  # the velocities the step starts from (the correction replaces them)
         self.v_star = state["v"].copy()
         forces = [a for a in (p.normal_acceleration(state) for p in parts if body_force)
                   if a is not None]

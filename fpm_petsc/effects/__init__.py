@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .base import Part
+from .conservation import MomentumCorrection
 from .free_surface import FreeSurface
 from .gravity import Gravity
 from .inflow import Inflow
@@ -18,7 +19,7 @@ from .viscosity import Viscosity
 from .walls import Walls
 
 PARTS = (Inflow, Management, Walls, Outflow, FreeSurface, SurfaceTension, Viscosity, Gravity,
-         VelocityFilter)
+         VelocityFilter, MomentumCorrection)
 
 
 @dataclass(frozen=True)
