@@ -1,14 +1,15 @@
 """The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks.
 
-Each particle carries its mass m_i (start.weigh: rho times its own first volume, its share of
-the fluid's Delaunay triangles, fluid_triangles, particle_volumes; particle management moves
-mass between particles and keeps the total). With them:
+The volume is the area of the fluid's Delaunay triangles (fluid_triangles) and the skin of half
+a spacing beyond the free-surface particles (fluid_volume). Each particle carries its mass m_i
+(start.weigh: rho times its own first volume, particle_volumes: its share of those triangles;
+particle management moves mass between particles and keeps the total). With them:
 
     momentum P = sum m_i v_i, kinetic energy K = sum m_i |v_i|^2 / 2,
     angular momentum L = sum m_i (r_i x v_i), r_i = x_i - (sum m_i x_i) / (sum m_i),
     potential energy U = -sum m_i g . x_i (zero at x = 0),
     surface energy S = sigma * (length of the free surface: the fluid-fluid edges of the fluid
-    triangles that belong to one triangle only),
+    triangles that belong to one triangle only, surface_edges),
     total energy E = K + U + S; dissipated energy D = int Phi dt with the viscous dissipation
     Phi = sum (m_i / rho) 2 mu D_i : D_i (D the strain rate; the viscosity part gives 2 mu D : D).
 
@@ -37,7 +38,7 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     step's view of the positions the state now has; gravity (a vector or None), sigma and the
     viscous dissipation density 2 mu D:D of the owned particles (or None) for the energies.
     The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
-    integrates it into dissipated_energy)."""
+    integrates it into dissipated_energy), the fluid's mass as "mass"."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
     n = global_count(comm, fluid)
@@ -49,7 +50,8 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     r = x - centre
     kinetic = global_sum(comm, 0.5 * mass @ (v * v).sum(axis=1))
     potential = global_sum(comm, -mass @ (x @ gravity)) if gravity is not None else 0.0
-    surface = sigma * surface_length(comm, state, view, triangles) if sigma > 0 else 0.0
+    edges = surface_edges(state, view, triangles)
+    surface = sigma * global_sum(comm, edges[2][edges[3]].sum()) if sigma > 0 else 0.0
     rate = 0.0
     if dissipation is not None:
         rate = global_sum(comm, mass @ dissipation[fluid]) / physics.rho
@@ -64,10 +66,10 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
         "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
         "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
         "front_x": global_max(comm, x[fluid_neighbours >= FRONT_NEIGHBOURS, 0], empty=np.nan),
-        "volume": fluid_volume(comm, state, view, triangles, areas),
+        "volume": fluid_volume(comm, state, view, triangles, areas, edges, physics.spacing),
         "potential_energy": potential, "surface_energy": surface,
         "total_energy": kinetic + potential + surface,
-        "dissipation_rate": rate,
+        "dissipation_rate": rate, "mass": total_mass,
     }
 
 
@@ -93,16 +95,41 @@ def fluid_triangles(state, view, spacing):
     return tri[keep], areas
 
 
-def fluid_volume(comm, state, view, triangles, areas):
-    """The area of the fluid triangles, each counted by the owner of its lowest-id corner
-    (collective)."""
+def surface_edges(state, view, triangles):
+    """The free surface as the local edges between two fluid particles that belong to one fluid
+    triangle only: (first ends, second ends (local indices), lengths, counted here: the lower-id
+    end is owned)."""
+    if not len(triangles):
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0), np.zeros(0, dtype=bool)
+    pairs = triangles[:, list(_EDGES)].reshape(-1, 2)  # the local ends of every edge
+    keys = np.sort(view.ids[pairs], axis=1)  # the same edge, either way round
+    _, first, count = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    edge = pairs[first[count == 1]]
+    edge = edge[view.fluid_l[edge].all(axis=1)]
+    ids = view.ids[edge]
+    low = np.where(ids[:, 0] < ids[:, 1], edge[:, 0], edge[:, 1])
+    length = np.linalg.norm(view.x[edge[:, 0]] - view.x[edge[:, 1]], axis=1)
+    return edge[:, 0], edge[:, 1], length, low < state.n
+
+
+def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
+    """The fluid's volume: the area of the fluid triangles (each counted by the owner of its
+    lowest-id corner) and the skin of half a spacing that the free-surface particles stand for
+    beyond their own centres, spacing / 2 times the free surface's length (collective).
+    Without the skin, two surfaces that meet added the width of the gap between them at once
+    (3.4% of two colliding unit blocks)."""
     lowest = triangles[np.arange(len(triangles)), np.argmin(view.ids[triangles], axis=1)]
-    return global_sum(comm, areas[lowest < state.n].sum())
+    skin = 0.5 * spacing * edges[2][edges[3]].sum()
+    return global_sum(comm, areas[lowest < state.n].sum() + skin)
 
 
 def particle_volumes(state, view, triangles, areas, spacing):
     """Each owned particle's volume: the shares (area / its fluid corners) of the fluid triangles
-    it is a fluid corner of; spacing^2 for a fluid particle in none (local)."""
+    it is a fluid corner of; spacing^2 for a fluid particle in none (local). The skin of the
+    free surface is left out: with it in the masses of the surface particles, the kinetic energy
+    of two colliding inviscid blocks rose by 10% after the impact as the jets of surface
+    particles sped up; without it, it stays within 1% (docs/design-notes.md)."""
     fluid_corner = view.fluid_l[triangles]
     share = areas / np.maximum(fluid_corner.sum(axis=1), 1)
     corners = triangles[fluid_corner]
@@ -112,24 +139,6 @@ def particle_volumes(state, view, triangles, areas, spacing):
     lone = (state["kind"] == FLUID) & (volumes == 0)
     volumes[lone] = spacing ** 2
     return volumes
-
-
-def surface_length(comm, state, view, triangles):
-    """The length of the free surface over all ranks: the edges between two fluid particles
-    that belong to one fluid triangle only, each counted by the owner of its lower-id end
-    (collective)."""
-    length = 0.0
-    if len(triangles):
-        pairs = triangles[:, list(_EDGES)].reshape(-1, 2)  # the local ends of every edge
-        keys = np.sort(view.ids[pairs], axis=1)  # the same edge, either way round
-        _, first, count = np.unique(keys, axis=0, return_index=True, return_counts=True)
-        edge = pairs[first[count == 1]]
-        ids = view.ids[edge]
-        low = np.where(ids[:, 0] < ids[:, 1], edge[:, 0], edge[:, 1])
-        counted = view.fluid_l[edge].all(axis=1) & (low < state.n)
-        length = np.linalg.norm(view.x[edge[counted, 0]] - view.x[edge[counted, 1]],
-                                axis=1).sum()
-    return global_sum(comm, length)
 
 
 class Invariants:

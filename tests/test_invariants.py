@@ -38,7 +38,7 @@ def _field(u, v):
 def test_a_body_in_uniform_motion(comm, layout):
     row = _row(comm, drop_text(layout=layout), _field(lambda x: 0.3 + 0 * x[:, 0],
                                                       lambda x: -0.2 + 0 * x[:, 0]))
-    mass = row["volume"]  # rho = 1
+    mass = row["mass"]
     assert row["momentum_x"] == pytest.approx(0.3 * mass, rel=1e-12)
     assert row["momentum_y"] == pytest.approx(-0.2 * mass, rel=1e-12)
     assert row["kinetic_energy"] == pytest.approx(0.5 * 0.13 * mass, rel=1e-12)
@@ -46,23 +46,27 @@ def test_a_body_in_uniform_motion(comm, layout):
     assert abs(row["dissipation_rate"]) < 1e-20
 
 
+SKIN_RADIUS = 1.05  # the disk of R = 1 with the half-spacing skin its surface particles stand for
+
+
 @pytest.mark.parametrize("layout", ["lattice", "random"])
 def test_a_disk_in_rigid_rotation(comm, layout):
-    """L = rho omega pi R^4 / 2, K = omega L / 2 (R = 1, omega = 1) within 1%: the particles'
-    own volumes weigh r^2 to the cloud's resolution (measured +0.32% lattice, +0.52% random);
-    a rigid rotation dissipates nothing."""
+    """L = rho omega pi R^4 / 2, K = omega L / 2 (R = 1, omega = 1) within 1%: the masses (the
+    particles' shares of the fluid triangles) weigh r^2 to the cloud's resolution (measured
+    +0.32% lattice, +0.52% random); a rigid rotation dissipates nothing."""
     row = _row(comm, drop_text(layout=layout), _field(lambda x: -x[:, 1], lambda x: x[:, 0]))
     exact = np.pi / 2
     assert row["angular_momentum"] == pytest.approx(exact, rel=0.01)
     assert row["kinetic_energy"] == pytest.approx(exact / 2, rel=0.01)
     assert abs(row["momentum_x"]) < 1e-12 and abs(row["momentum_y"]) < 1e-12
     assert abs(row["dissipation_rate"]) < 1e-20
-    assert row["volume"] == pytest.approx(np.pi, rel=0.002)  # the inscribed outline polygon
+    # the inscribed outline polygon with its skin (measured -0.4%)
+    assert row["volume"] == pytest.approx(np.pi * SKIN_RADIUS ** 2, rel=0.005)
 
 
 def test_a_shear_flow_dissipates_mu_gamma_squared_per_volume(comm):
     row = _row(comm, drop_text(), _field(lambda x: 2.0 * x[:, 1], lambda x: 0 * x[:, 1]))
-    assert row["dissipation_rate"] == pytest.approx(MU * 2.0 ** 2 * row["volume"], rel=1e-10)
+    assert row["dissipation_rate"] == pytest.approx(MU * 2.0 ** 2 * row["mass"], rel=1e-10)
 
 
 def test_a_drop_has_the_surface_energy_of_its_perimeter(comm):
@@ -72,8 +76,9 @@ def test_a_drop_has_the_surface_energy_of_its_perimeter(comm):
 
 
 def test_a_column_at_rest_has_its_potential_energy(comm):
-    """rho g W H^2 / 2 for the 0.4 x 0.4 column (measured +0.24%, +0.25% on 2 ranks)."""
+    """rho g W H^2 / 2 for the 0.4 x 0.4 column (measured +0.24%); its volume counts the skin
+    of its top row, 0.4 x 0.41 (measured -0.5%)."""
     row = _row(comm, TANK, gravity=np.array([0.0, -9.81]))
     assert row["potential_energy"] == pytest.approx(1000 * 9.81 * 0.4 * 0.4 ** 2 / 2, rel=0.005)
     assert row["kinetic_energy"] == 0.0
-    assert row["volume"] == pytest.approx(0.16, rel=0.005)
+    assert row["volume"] == pytest.approx(0.4 * 0.41, rel=0.01)
