@@ -48,8 +48,8 @@ class Simulation:
         self.effects = effect_names(self.parts)
         self.timers = StageTimers()
         self.stepper = Stepper(comm, self.physics, self.parts, self._solver(), rcb, self.timers)
-        message = self.stepper.check_stencils(self.state)
-        if message:
+        message = None if self.restarted else self.stepper.check_stencils(self.state)
+        if message:  # only the scene's first cloud is checked: a run's may hold lone droplets
             raise SceneError(scene.path, "particles",
                              message + " (raise smoothing_length or lower spacing)")
         weigh(comm, self.state, self.stepper.views.current(self.state), self.physics)

@@ -68,3 +68,18 @@ def test_an_interrupted_checkpoint_leaves_the_previous_one_loadable(comm, tmp_pa
     resumed = Simulation(comm, scene, output=base, quiet=True, restart=good)
     assert resumed.state.step == 5 and abs(resumed.state.time - 0.05) < 1e-12
     assert comm.allreduce(resumed.state.n) == comm.allreduce(sim.state.n)
+
+
+def test_a_run_with_a_lone_droplet_restarts(comm, tmp_path):
+    """A checkpoint of a splashing run holds particles far from any other; the start's check of
+    every fluid particle's stencil is for the scene's first cloud, not for a restart."""
+    base = comm.bcast(str(tmp_path), root=0)
+    scene = drop_scene(**dict(SETTINGS, end_time=0.02))
+    sim = Simulation(comm, scene, output=base, quiet=True)
+    sim.run()
+    if comm.rank == 0:  # one particle thrown far off, as a splash leaves it
+        sim.state["x"][0] = [5.0, 5.0]
+    path = sim.checkpoint()
+    resumed = Simulation(comm, scene, output=os.path.join(base, "resumed"), quiet=True,
+                         restart=path, end_time=0.03)
+    assert resumed.run()["end"] == "completed"
