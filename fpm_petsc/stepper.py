@@ -18,7 +18,7 @@ import numpy as np
 
 from .diagnostics import VOLUME_EDGE
 from .geometry import FLUID
-from .kernels.taylor import linear_fit
+from .kernels.taylor import linear_fit, weight
 from .parallel import (RCB, first_given, global_count, global_max, global_sum, migrate,
                        needs_rebalance)
 from .pressure import PoissonSystem
@@ -220,6 +220,8 @@ class Stepper:
         source = ph.rho / flow.dt * flow.ops.div(v_div_l)
         rows = poisson_rows(view.x, view.neighbours, ph.h, conditions.row_kind, state["normal"],
                             alpha=ph.alpha)
+        weak = (flow.ops.min_eig < ph.fallback_eigenvalue) & (conditions.row_kind != DIRICHLET)
+        _interpolation_rows(rows, view, np.flatnonzero(weak), ph)
         rhs = rows.rhs(source, ph.rho * flow.normal_acceleration, conditions.dirichlet)
         system = PoissonSystem(coupling=rows.coupling, rhs=rhs, halo=view.halo)
         self.solver.prepare(system)
@@ -326,6 +328,30 @@ def _zero_rows(ops, neighbours, rows):
         for m in ops.gradient + [ops.laplacian]:
             m.data[entries] = 0.0
             m.data[diag] = 0.0
+
+
+def _interpolation_rows(rows, view, weak, ph):
+    """The robust fallback of the pressure rows (docs/method.md): a row whose neighbourhood is
+    too weak for the second-order fit with its constraint rows (the stencils' fallback rows)
+    says that p_i is the weighted linear fit of its neighbours' pressures (the weighted mean
+    where even that is degenerate), with no source: as their stencils drop the Laplacian, the
+    equation is not imposed there. Measured: in a metre-scale dam break's splash at a wall, such
+    a row with 5 neighbours had coefficients up to 8.8 (sum of |c| 17.9), its pressure went to
+    -2.2e6 Pa and the next step's speeds to 168 m/s."""
+    nbrs = view.neighbours
+    coupling = rows.coupling
+    for i in weak:
+        j = nbrs.idx[nbrs.ptr[i]:nbrs.ptr[i + 1]]
+        d = (view.x[j] - view.x[i]) / ph.h
+        fit = linear_fit(d, ph.alpha, ph.fallback_eigenvalue)
+        if fit is None:
+            w = weight((d * d).sum(axis=1), ph.alpha)
+            coef = w / max(w.sum(), 1e-300)
+        else:
+            coef = fit[0]
+        coupling.data[coupling.indptr[i]:coupling.indptr[i + 1]] = coef
+    rows.c_lap[weak] = 0.0
+    rows.c_neu[weak] = 0.0
 
 
 def _linear_fallback(ops, view, rows, ph):

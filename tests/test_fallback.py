@@ -1,0 +1,38 @@
+"""The robust fallback of the pressure rows: a particle whose neighbourhood is too weak for the
+second-order fit (the splash of a thin jet) gets an interpolation row, the weighted linear fit
+of its neighbours' pressures, instead of a row that extrapolates wildly."""
+from types import SimpleNamespace
+
+import numpy as np
+
+from fpm_petsc.neighbours import find_neighbours
+from fpm_petsc.physics import Physics
+from fpm_petsc.stepper import _interpolation_rows
+from fpm_petsc.wls import INTERIOR, derivative_stencils, poisson_rows
+
+PHYSICS = Physics(rho=1.0, p0=0.0, h=2.5, spacing=1.0, alpha=6.0, fallback_eigenvalue=2e-4)
+
+
+def _thin_jet():
+    """A particle at the origin with five neighbours in a thin, bent strip (as a splash leaves
+    them): its moment matrix is weak (min_eig 1.5e-5 in the dam break's case)."""
+    others = np.array([[-0.8, -0.78], [-1.27, -0.8], [-2.02, -1.18], [-0.24, -1.5],
+                       [0.24, 0.51]])
+    return np.concatenate([[[0.0, 0.0]], others])
+
+
+def test_a_weak_row_interpolates_instead_of_extrapolating():
+    x = _thin_jet()
+    nbrs = find_neighbours(x, 1, PHYSICS.h)
+    ops = derivative_stencils(x, nbrs, PHYSICS.h, eig_floor=-1.0)
+    assert ops.min_eig[0] < PHYSICS.fallback_eigenvalue
+    rows = poisson_rows(x, nbrs, PHYSICS.h, np.array([INTERIOR], dtype=np.int8), np.zeros((1, 2)))
+    full = rows.coupling.toarray()[0, 1:]
+    assert np.abs(full).sum() > 5.0  # the second-order row extrapolates
+    view = SimpleNamespace(neighbours=nbrs, x=x)
+    _interpolation_rows(rows, view, np.array([0]), PHYSICS)
+    c = rows.coupling.toarray()[0, 1:]
+    assert abs(c.sum() - 1.0) < 1e-12 and np.abs(c).sum() < 3.0
+    linear = 2.0 + 3.0 * x[:, 0] - 1.5 * x[:, 1]
+    assert abs(c @ linear[1:] - linear[0]) < 1e-12  # exact for linear pressures
+    assert rows.c_lap[0] == 0.0 and rows.c_neu[0] == 0.0  # no source there
