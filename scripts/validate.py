@@ -23,6 +23,7 @@ from fpm_petsc.effects import PARTS
 from fpm_petsc.io.results import read_diagnostics, read_snapshot, snapshot_paths
 from fpm_petsc.plotting import plot_particles
 from fpm_petsc.simulation import LOOP_STAGES
+from fpm_petsc.study.measures import parabola_fit
 from fpm_petsc.stepper import stage_order
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -176,11 +177,7 @@ def check(name, d, snaps, summary):
 
 def parabola_amplitude(snap, lo, hi, height=1.0):
     """a of the least-squares fit u = a y (H - y) to the fluid particles with lo < x < hi."""
-    fluid = snap["kind"] == 0
-    x, u = snap["position"][fluid], snap["velocity"][fluid, 0]
-    inside = (x[:, 0] > lo) & (x[:, 0] < hi)
-    phi = x[inside, 1] * (height - x[inside, 1])
-    return (u[inside] @ phi) / (phi @ phi), x[inside, 1], u[inside]
+    return parabola_fit(snap, lo, hi, 0.0, height)[0]
 
 
 def channel_checks(d, snaps, steady=0.75, spacing=0.1, speed=1.0):
@@ -192,8 +189,8 @@ def channel_checks(d, snaps, steady=0.75, spacing=0.1, speed=1.0):
     entered = np.polyfit(d["time"][late], np.cumsum(d["particles_entered"])[late], 1)[0]
     left = np.polyfit(d["time"][late], np.cumsum(d["particles_left"])[late], 1)[0]
     snaps = [s for s in snaps if s["time"] >= steady]
-    amplitude = np.array([parabola_amplitude(s, 1.0, 2.0)[0] for s in snaps]) / (6 * inflow)
-    carried = np.mean([parabola_amplitude(s, 2.4, 2.9)[0] / 6 for s in snaps])
+    amplitude = np.array([parabola_amplitude(s, 1.0, 2.0) for s in snaps]) / (6 * inflow)
+    carried = np.mean([parabola_amplitude(s, 2.4, 2.9) / 6 for s in snaps])
     n = d["n_fluid"]
     return [
         ("inflow rate (particles entering x spacing^2)", f"{entered * spacing ** 2:.4f} "

@@ -10,21 +10,13 @@ import pytest
 from fpm_petsc.io.results import read_diagnostics, read_snapshot, snapshot_paths
 from fpm_petsc.scene import load
 from fpm_petsc.simulation import Simulation
+from fpm_petsc.study.measures import parabola_fit
 
 from compare import assert_same_state
 
 CASE = os.path.join(os.path.dirname(__file__), "..", "cases", "channel_poiseuille.toml")
 END, STEADY = 1.5, 0.75  # the run's end; steady from here on (viscous time H^2 / nu = 1)
 H, U, DX = 1.0, 1.0, 0.1
-
-
-def _parabola_amplitude(snap, lo, hi):
-    """a of the least-squares fit u = a y (H - y) to the fluid particles with lo < x < hi."""
-    fluid = snap["kind"] == 0
-    x, u = snap["position"][fluid], snap["velocity"][fluid, 0]
-    inside = (x[:, 0] > lo) & (x[:, 0] < hi)
-    phi = x[inside, 1] * (H - x[inside, 1])
-    return (u[inside] @ phi) / (phi @ phi), x[inside, 1], u[inside]
 
 
 def _rate(t, count):
@@ -59,12 +51,12 @@ def test_channel_reaches_plane_poiseuille_flow(comm, tmp_path):
     expected = 6 * inflow / H ** 3
     peak = expected * H ** 2 / 4
     for snap in snaps:
-        a, y, u = _parabola_amplitude(snap, 1.0, 2.0)
+        a, y, u = parabola_fit(snap, 1.0, 2.0, 0.0, H)
         assert abs(a / expected - 1) < 0.03
         assert np.sqrt(np.mean((u - expected * y * (H - y)) ** 2)) < 0.03 * peak
     # The outflow carries what the inflow brings: the flux of the profile just before it, on
     # average over the snapshots, within 2%.
-    carried = np.mean([_parabola_amplitude(s, 2.4, 2.9)[0] * H ** 3 / 6 for s in snaps])
+    carried = np.mean([parabola_fit(s, 2.4, 2.9, 0.0, H)[0] * H ** 3 / 6 for s in snaps])
     assert abs(carried / inflow - 1) < 0.02
 
 

@@ -246,8 +246,9 @@ def poiseuille(run, options):
     return Result(worst, detail)
 
 
-def _profile_errors(snap, lo, hi, y0, H, Q):
-    """(flux error, profile error) of the fluid particles with lo < x < hi."""
+def parabola_fit(snap, lo, hi, y0, H):
+    """(a, eta, u): the least-squares fit u = a eta (H - eta), eta = y - y0, to the x-velocities
+    u of a snapshot's fluid particles with lo < x < hi (one place for the channel's checks)."""
     fluid = snap["kind"] == FLUID
     x, u = snap["position"][fluid], snap["velocity"][fluid, 0]
     inside = (x[:, 0] > lo) & (x[:, 0] < hi)
@@ -256,9 +257,14 @@ def _profile_errors(snap, lo, hi, y0, H, Q):
                            f"t = {snap['time']:.4g}")
     eta = x[inside, 1] - y0
     phi = eta * (H - eta)
-    a = float(u[inside] @ phi / (phi @ phi))
-    exact = 6 * Q * phi / H ** 3
-    rms = float(np.sqrt(np.mean((u[inside] - exact) ** 2)))
+    return float(u[inside] @ phi / (phi @ phi)), eta, u[inside]
+
+
+def _profile_errors(snap, lo, hi, y0, H, Q):
+    """(flux error, profile error) of the fluid particles with lo < x < hi."""
+    a, eta, u = parabola_fit(snap, lo, hi, y0, H)
+    exact = 6 * Q * eta * (H - eta) / H ** 3
+    rms = float(np.sqrt(np.mean((u - exact) ** 2)))
     return abs(a * H ** 3 / 6 / Q - 1), rms / (1.5 * Q / H)
 
 
