@@ -7,7 +7,12 @@ particle management moves mass between particles and keeps the total). With them
 
     momentum P = sum m_i v_i, kinetic energy K = sum m_i |v_i|^2 / 2,
     angular momentum L = sum m_i (r_i x v_i), r_i = x_i - (sum m_i x_i) / (sum m_i),
-    potential energy U = -sum m_i g . x_i (zero at x = 0),
+    potential energy U = -sum m_i g . (x_i + dt v_i / 2) (zero at x = 0): the step moves the
+    particles with the velocity of the step before, x^{n+1} = x^n + dt v^n, then updates the
+    velocity at x^{n+1}: symplectic Euler, whose energy is kept (a free fall's exactly) with the
+    potential taken halfway along the next move; at x^{n+1} itself the total energy of a
+    collapsing column rose by dt^2 |g|^2 / 2 per unit mass every step (0.2% of a metre-scale
+    dam break's by t = 0.4 s at dt = 1 ms, docs/design-notes.md),
     surface energy S = sigma * (length of the free surface: the fluid-fluid edges of the fluid
     triangles that belong to one triangle only, surface_edges),
     total energy E = K + U + S; dissipated energy D = int Phi dt with the viscous dissipation
@@ -33,12 +38,12 @@ VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings
 _EDGES = ((0, 1), (1, 2), (2, 0))
 
 
-def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None):
+def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None, dt=0.0):
     """The physical columns for the owned particles of all ranks (collective), with `view` the
     step's view of the positions the state now has; gravity (a vector or None), sigma and the
     viscous dissipation density 2 mu D:D of the owned particles (or None) for the energies.
     The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
-    integrates it into dissipated_energy), the fluid's mass as "mass"."""
+    integrates it into dissipated_energy), the fluid's mass as "mass". dt: the step's."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
     n = global_count(comm, fluid)
@@ -49,7 +54,9 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     centre = global_sum(comm, mass @ x if len(x) else np.zeros(2)) / max(total_mass, 1e-300)
     r = x - centre
     kinetic = global_sum(comm, 0.5 * mass @ (v * v).sum(axis=1))
-    potential = global_sum(comm, -mass @ (x @ gravity)) if gravity is not None else 0.0
+    potential = 0.0
+    if gravity is not None:  # halfway along the next move (see the module's docstring)
+        potential = global_sum(comm, -mass @ ((x + 0.5 * dt * v) @ gravity))
     edges = surface_edges(state, view, triangles)
     surface = sigma * global_sum(comm, edges[2][edges[3]].sum()) if sigma > 0 else 0.0
     rate = 0.0

@@ -139,7 +139,7 @@ class Simulation:
 
     def _row(self, dt, info, wall):
         row = measure(self.comm, self.state, self.stepper.views.current(self.state),
-                      self.physics, dissipation=info.dissipation, **self._energy_terms)
+                      self.physics, dissipation=info.dissipation, dt=dt, **self._energy_terms)
         self.dissipated += dt * row["dissipation_rate"]
         row.update(step=self.state.step, time=self.state.time, dt=dt,
                    n_free_surface=info.n_free_surface,

@@ -82,3 +82,22 @@ def test_a_column_at_rest_has_its_potential_energy(comm):
     assert row["potential_energy"] == pytest.approx(1000 * 9.81 * 0.4 * 0.4 ** 2 / 2, rel=0.005)
     assert row["kinetic_energy"] == 0.0
     assert row["volume"] == pytest.approx(0.4 * 0.41, rel=0.01)
+
+
+def test_a_falling_drop_keeps_its_total_energy(comm, tmp_path):
+    """Free fall: the potential energy taken halfway along the next move makes kinetic +
+    potential constant under the step's x^{n+1} = x^n + dt v^n, v^{n+1} = v^n + dt g (at x^{n+1}
+    itself it rose by M dt^2 g^2 / 2 a step)."""
+    import csv
+    import os
+
+    out = comm.bcast(str(tmp_path), root=0)
+    text = drop_text(name="falling", end_time=0.2, fluid="gravity = [0.0, -9.81]")
+    Simulation(comm, parse(text, "falling.toml"), output=out, quiet=True).run()
+    totals = None
+    if comm.rank == 0:
+        with open(os.path.join(out, "diagnostics.csv")) as f:
+            totals = [float(r["total_energy"]) for r in csv.DictReader(f)]
+    totals = comm.bcast(totals, root=0)
+    assert len(totals) == 20
+    assert max(abs(t - totals[0]) for t in totals) < 1e-9 * max(abs(totals[0]), 1.0)
