@@ -11,7 +11,6 @@ import tomllib
 import h5py
 import numpy as np
 import pytest
-from mpi4py import MPI
 
 from fpm_petsc.io.toml_writer import dumps
 from fpm_petsc.scene import load, parse
@@ -25,6 +24,7 @@ from fpm_petsc.study.runner import Outcome, _wait, completed_summary
 from fpm_petsc.study.spec import StudyError, load_study
 
 from scenes import drop_text
+from test_hydrostatic import TANK as TANK_AT_REST
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CASES = os.path.join(ROOT, "cases")
@@ -38,30 +38,7 @@ ranks = {ranks}
 [vary]
 {vary}
 """
-TANK = """
-[scene]
-name = "hydrostatic"
-dimension = 2
-end_time = 0.02
-[fluid]
-density = 1000.0
-viscosity = 0.001
-gravity = [0.0, -9.81]
-[particles]
-spacing = 0.02
-smoothing_length = 0.062
-layout = "lattice"
-[[body]]
-shape = "box"
-min = [0.0, 0.0]
-max = [0.4, 0.4]
-[[wall]]
-polyline = [[0.0, 0.6], [0.0, 0.0], [0.4, 0.0], [0.4, 0.6]]
-[time]
-max_dt = 0.005
-[output]
-every = 0.005
-"""
+TANK = TANK_AT_REST.replace("end_time = 0.2", "end_time = 0.02") + "[output]\nevery = 0.005\n"
 
 
 def _study(tmp_path, vary='"pressure.solver" = ["krylov", "local"]', ranks=1, extra="",
