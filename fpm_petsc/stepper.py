@@ -162,8 +162,8 @@ class Stepper:
 
     def _divergence_left(self, flow):
         """(max, RMS) over the fluid of |div v| dt after the correction: the relative volume
-        error the step leaves (the boundary particles carry what they carried into div v*, less
-        the body force's normal part) (collective)."""
+        error the step leaves, with the boundary particles carrying what they would carry into
+        div v* of a step that ends here (no increment, no body force) (collective)."""
         after = Flow(flow.state, flow.view, flow.ops, flow.dt, self.physics, self.parts,
                      body_force=False)  # v* = the new velocity, no increment
         div = np.abs(flow.ops.div(after.divergence_velocity_l())[flow.fluid]) * flow.dt
