@@ -2,7 +2,7 @@
 
 The volume is the area of the fluid's Delaunay triangles (fluid_triangles) and the skin of half
 a spacing beyond the free-surface particles (fluid_volume). Each particle carries its mass m_i
-(start.weigh: rho times its own first volume, particle_volumes: its share of those triangles;
+(start.weigh: rho times its own first volume, particle_volumes: its Voronoi share of them;
 particle management moves mass between particles and keeps the total). With them:
 
     momentum P = sum m_i v_i, kinetic energy K = sum m_i |v_i|^2 / 2,
@@ -131,18 +131,40 @@ def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
     return global_sum(comm, areas[lowest < state.n].sum() + skin)
 
 
+def voronoi_shares(corners, areas):
+    """Each corner's share of its triangle (n x 3, the rows summing to the areas): the part of
+    the triangle nearest to it (Meyer et al. 2003), (|ab|^2 cot C + |ac|^2 cot B) / 8 for
+    corner a, with A/2 to an obtuse corner and A/4 to the other two of an obtuse triangle. The
+    shares of a cell do not depend on how the Delaunay triangulation splits a cocircular
+    quadrilateral: with a third of the area per corner instead, the particles of a square
+    lattice weighed 2/3 to 4/3 h^2 as Qhull chose the diagonals, differently on 1 and 2 ranks."""
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    twice = np.maximum(2.0 * areas, np.finfo(float).tiny)
+    cot = np.stack([np.einsum("ij,ij->i", q - p, r - p) / twice
+                    for p, q, r in ((a, b, c), (b, c, a), (c, a, b))], axis=1)
+    squared = np.stack([np.einsum("ij,ij->i", q - p, q - p)
+                        for p, q in ((b, c), (c, a), (a, b))], axis=1)  # opposite corner k
+    shares = np.stack([(squared[:, 2] * cot[:, 2] + squared[:, 1] * cot[:, 1]),
+                       (squared[:, 0] * cot[:, 0] + squared[:, 2] * cot[:, 2]),
+                       (squared[:, 1] * cot[:, 1] + squared[:, 0] * cot[:, 0])], axis=1) / 8.0
+    obtuse = cot < 0.0
+    fallback = np.where(obtuse, 0.5, 0.25) * areas[:, None]
+    return np.where(obtuse.any(axis=1)[:, None], fallback, shares)
+
+
 def particle_volumes(state, view, triangles, areas, spacing):
-    """Each owned particle's volume: the shares (area / its fluid corners) of the fluid triangles
-    it is a fluid corner of; spacing^2 for a fluid particle in none (local). The skin of the
+    """Each owned particle's volume: its Voronoi shares (voronoi_shares) of the fluid triangles
+    it is a fluid corner of, the shares of a triangle's boundary corners given to its fluid
+    corners in proportion; spacing^2 for a fluid particle in none (local). The skin of the
     free surface is left out: with it in the masses of the surface particles, the kinetic energy
     of two colliding inviscid blocks rose by 10% after the impact as the jets of surface
     particles sped up; without it, it stays within 1% (docs/design-notes.md)."""
     fluid_corner = view.fluid_l[triangles]
-    share = areas / np.maximum(fluid_corner.sum(axis=1), 1)
-    corners = triangles[fluid_corner]
-    shares = np.repeat(share, fluid_corner.sum(axis=1))
-    owned = corners < state.n
-    volumes = np.bincount(corners[owned], weights=shares[owned], minlength=state.n)
+    shares = voronoi_shares(view.x[triangles], areas) * fluid_corner
+    total = shares.sum(axis=1)
+    shares *= np.where(total > 0.0, areas / np.where(total > 0.0, total, 1.0), 0.0)[:, None]
+    owned = fluid_corner & (triangles < state.n)
+    volumes = np.bincount(triangles[owned], weights=shares[owned], minlength=state.n)
     lone = (state["kind"] == FLUID) & (volumes == 0)
     volumes[lone] = spacing ** 2
     return volumes
