@@ -53,12 +53,14 @@ SKIN_RADIUS = 1.05  # the disk of R = 1 with the half-spacing skin its surface p
 def test_a_disk_in_rigid_rotation(comm, layout):
     """L = rho omega pi R^4 / 2, K = omega L / 2 (R = 1, omega = 1) within 1%: the masses (the
     particles' shares of the fluid triangles) weigh r^2 to the cloud's resolution (measured
-    +0.32% lattice, +0.52% random); a rigid rotation dissipates nothing."""
+    +0.30% lattice, +0.62% random); a rigid rotation dissipates nothing."""
     row = _row(comm, drop_text(layout=layout), _field(lambda x: -x[:, 1], lambda x: x[:, 0]))
     exact = np.pi / 2
     assert row["angular_momentum"] == pytest.approx(exact, rel=0.01)
     assert row["kinetic_energy"] == pytest.approx(exact / 2, rel=0.01)
-    assert abs(row["momentum_x"]) < 1e-12 and abs(row["momentum_y"]) < 1e-12
+    # P = omega z x sum m x: the masses' centre is the disk's to 1e-4 R (the outline's particles
+    # are not placed symmetrically; measured 1.6e-5 lattice, 7.2e-5 random)
+    assert np.hypot(row["momentum_x"], row["momentum_y"]) < 1e-4 * row["mass"]
     assert abs(row["dissipation_rate"]) < 1e-20
     # the inscribed outline polygon with its skin (measured -0.4%)
     assert row["volume"] == pytest.approx(np.pi * SKIN_RADIUS ** 2, rel=0.005)
