@@ -1,4 +1,5 @@
-"""The command line: `fpm-petsc run SCENE`, `check SCENE`, `plot DIR`, `export DIR`, `info`.
+"""The command line: `fpm-petsc run SCENE`, `check SCENE`, `plot DIR`, `export DIR`,
+`study STUDY`, `info`.
 
 Arguments that start with a single dash and are not the program's own go to the PETSc options
 database unchanged (-log_view, -fpm_pressure_ksp_type bcgs, ...). Only rank 0 prints.
@@ -36,6 +37,11 @@ def _parser():
     export = commands.add_parser("export", help="convert a run's snapshots for other tools")
     export.add_argument("directory", metavar="DIR")
     export.add_argument("--format", choices=("vtu",), default="vtu")
+    study = commands.add_parser("study", help="run a study's variants of a scene and compare "
+                                              "their error and cost")
+    study.add_argument("study", metavar="STUDY.toml")
+    study.add_argument("--output", help="output directory (default: out/NAME)")
+    study.add_argument("--list", action="store_true", help="print the variants; run nothing")
     return parser
 
 
@@ -67,6 +73,22 @@ def export(comm, args):
     return 0
 
 
+def study(comm, args):
+    """Run or resume a study (one process; every variant starts its own mpirun)."""
+    from .scene import SceneError
+    from .study.command import run_command
+
+    if comm.size > 1:
+        return _fail(comm, "study: start it without mpirun: it runs each variant with "
+                           "mpirun -n RANKS itself (study.ranks in the study file)")
+    try:
+        return run_command(args)
+    except SceneError as error:
+        return _fail(comm, str(error))
+    except OSError as error:
+        return _fail(comm, f"{args.study}: {error}")
+
+
 def _fail(comm, message):
     """One line on stderr (rank 0), status 2: for bad input, never a traceback."""
     if comm.rank == 0:
@@ -96,7 +118,22 @@ def run(comm, args):
         for name, seconds in sorted(summary["stages"].items(), key=lambda kv: -kv[1]):
             print(f"  {name:<{width}}  {seconds:8.2f} s  "
                   f"{1e3 * seconds / max(summary['steps'], 1):8.2f} ms/step")
+        _print_quality(summary)
     return 0 if summary["end"] == "completed" else 1
+
+
+def _print_quality(summary):
+    """The run's invariants and accuracy indicators, a line each (rank 0)."""
+    inv, acc = summary["invariants"], summary["accuracy"]
+    print(f"invariants: volume change {100 * inv['volume_change']:.2f}%, momentum change "
+          f"{inv['momentum_change']:.3g} (first |P| {inv.get('first_momentum', 0.0):.3g}), "
+          f"angular momentum change {inv['angular_momentum_change']:.3g} (first "
+          f"{inv.get('first_angular_momentum', 0.0):.3g}), total + dissipated energy rose by "
+          f"{inv['energy_rise']:.3g} (first {inv.get('first_total_energy', 0.0):.3g}), "
+          f"smallest dt {inv['smallest_dt']:.3g}")
+    print(f"accuracy:   |div v| dt after the correction max {acc['divergence_max']:.2e}, mean "
+          f"RMS {acc['divergence_rms_mean']:.2e}; pressure residual max "
+          f"{acc['pressure_residual_max']:.1e}; fallback rows max {acc['fallback_rows_max']}")
 
 
 def check(comm, args):
@@ -169,11 +206,14 @@ def main(argv=None):
     unknown = [a for a in rest if a.startswith("--")]
     if unknown:
         _parser().error(f"unrecognised arguments: {' '.join(unknown)}")
+    if args.command == "study" and rest:
+        _parser().error(f"study: PETSc options ({' '.join(rest)}) belong in the scene's "
+                        "pressure.petsc_options, or the study's [set]")
     _init_petsc(rest)
     from mpi4py import MPI
 
     commands = {"info": lambda comm, _: info(comm), "run": run, "check": check, "plot": plot,
-                "export": export}
+                "export": export, "study": study}
     return commands[args.command](MPI.COMM_WORLD, args)
 
 

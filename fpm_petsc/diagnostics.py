@@ -1,88 +1,222 @@
-"""The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks."""
+"""The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks.
+
+The volume is the area of the fluid's Delaunay triangles (fluid_triangles) and the skin of half
+a spacing beyond the free-surface particles (fluid_volume). Each particle carries its mass m_i
+(start.weigh: rho times its own first volume, particle_volumes: its Voronoi share of them;
+particle management moves mass between particles and keeps the total). With them:
+
+    momentum P = sum m_i v_i, kinetic energy K = sum m_i |v_i|^2 / 2,
+    angular momentum L = sum m_i (r_i x v_i), r_i = x_i - (sum m_i x_i) / (sum m_i),
+    potential energy U = -sum m_i g . (x_i + dt v_i / 2) (zero at x = 0): the step moves the
+    particles with the velocity of the step before, x^{n+1} = x^n + dt v^n, then updates the
+    velocity at x^{n+1}: symplectic Euler, whose energy is kept (a free fall's exactly) with the
+    potential taken halfway along the next move; at x^{n+1} itself the total energy of a
+    collapsing column rose by dt^2 |g|^2 / 2 per unit mass every step (0.2% of a metre-scale
+    dam break's by t = 0.4 s at dt = 1 ms, docs/design-notes.md),
+    surface energy S = sigma * (length of the free surface: the fluid-fluid edges of the fluid
+    triangles that belong to one triangle only, surface_edges),
+    total energy E = K + U + S; dissipated energy D = int Phi dt with the viscous dissipation
+    Phi = sum (m_i / rho) 2 mu D_i : D_i (D the strain rate; the viscosity part gives 2 mu D : D).
+
+Without viscosity, impacts or numerical losses E + D stays at its first value; the run's summary
+reports how far it rose above it.
+"""
 import numpy as np
 
 from .geometry import FLUID
+from .parallel import global_count, global_max, global_min, global_sum
 from .surface import SURFACE_TOLERANCE, beyond_surface
-from .parallel import global_max, global_min, global_sum
 
 COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
            "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
            "y_min", "y_max", "front_x", "volume", "pressure_iterations", "pressure_residual",
            "fallback_rows", "particles_added", "particles_removed", "particles_entered",
-           "particles_left", "wall_seconds")
+           "particles_left", "particles_clamped", "filter_damping", "potential_energy", "surface_energy", "dissipated_energy",
+           "total_energy", "divergence_max", "divergence_rms", "wall_seconds")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
+_EDGES = ((0, 1), (1, 2), (2, 0))
 
 
-def measure(comm, state, local, physics):
-    """The physical columns for the owned particles of all ranks (collective), with `local` the
-    step's view (ghosts, neighbours) of the positions the state now has. Each fluid particle
-    carries the mass rho * volume / n_fluid (particles added and removed keep the total)."""
+def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None, dt=0.0):
+    """The physical columns for the owned particles of all ranks (collective), with `view` the
+    step's view of the positions the state now has; gravity (a vector or None), sigma and the
+    viscous dissipation density 2 mu D:D of the owned particles (or None) for the energies.
+    The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
+    integrates it into dissipated_energy), the fluid's mass as "mass". dt: the step's."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
-    n = global_sum(comm, len(x))
-    front, volume = _front_and_volume(comm, state, local, physics, fluid)
-    mass = physics.rho * volume / max(n, 1)
-    momentum = global_sum(comm, mass * v.sum(axis=0) if len(v) else np.zeros(2))
-    r = _offsets_from_centre(comm, x, n, physics.domain)
-    row = {
-        "n_fluid": int(n),
-        "kinetic_energy": global_sum(comm, 0.5 * mass * (v * v).sum()),
+    n = global_count(comm, fluid)
+    triangles, areas = fluid_triangles(state, view, physics.spacing)
+    mass = state["mass"][fluid]
+    total_mass = global_sum(comm, mass.sum())
+    momentum = global_sum(comm, mass @ v if len(v) else np.zeros(2))
+    r = _offsets_from_centre(comm, x, mass, total_mass, physics.domain)
+    kinetic = global_sum(comm, 0.5 * mass @ (v * v).sum(axis=1))
+    potential = 0.0
+    if gravity is not None:  # halfway along the next move (see the module's docstring)
+        potential = global_sum(comm, -mass @ ((x + 0.5 * dt * v) @ gravity))
+    edges = surface_edges(state, view, triangles)
+    surface = sigma * global_sum(comm, edges[2][edges[3]].sum()) if sigma > 0 else 0.0
+    rate = 0.0
+    if dissipation is not None:
+        rate = global_sum(comm, mass @ dissipation[fluid]) / physics.rho
+    fluid_neighbours = view.count_neighbours(view.fluid_l)[fluid]
+    return {
+        "n_fluid": n,
+        "kinetic_energy": kinetic,
         "max_speed": global_max(comm, np.linalg.norm(v, axis=1), empty=0.0),
         "mean_pressure": global_sum(comm, p.sum()) / max(n, 1),
         "momentum_x": float(momentum[0]), "momentum_y": float(momentum[1]),
-        "angular_momentum": global_sum(comm, mass * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]).sum()),
+        "angular_momentum": global_sum(comm, mass @ (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0])),
         "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
         "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
-        "front_x": front, "volume": volume,
+        "front_x": global_max(comm, x[fluid_neighbours >= FRONT_NEIGHBOURS, 0], empty=np.nan),
+        "volume": fluid_volume(comm, state, view, triangles, areas, edges, physics.spacing),
+        "potential_energy": potential, "surface_energy": surface,
+        "total_energy": kinetic + potential + surface,
+        "dissipation_rate": rate, "mass": total_mass,
     }
-    return row
 
 
-def _offsets_from_centre(comm, x, n, domain):
-    """x - c for the fluid's centre c: the mean position, and in a periodic direction (period L
-    from lo) the circular mean c = lo + L atan2(sum sin t, sum cos t) / (2 pi), t = 2 pi (x - lo)
-    / L, with the offsets in their minimum-image form (|x - c| <= L / 2) (collective)."""
-    centre = global_sum(comm, x.sum(axis=0) if len(x) else np.zeros(2)) / max(n, 1)
+def _offsets_from_centre(comm, x, mass, total_mass, domain):
+    """x - c for the fluid's centre of mass c = sum m x / M, and in a periodic direction
+    (period L from lo) the circular mean c = lo + L atan2(sum m sin t, sum m cos t) / (2 pi),
+    t = 2 pi (x - lo) / L, with the offsets in their minimum-image form (|x - c| <= L / 2)
+    (collective)."""
+    centre = global_sum(comm, mass @ x if len(x) else np.zeros(2)) / max(total_mass, 1e-300)
     if domain is None:
         return x - centre
     periodic = np.flatnonzero(domain.periodic)
     turn = 2 * np.pi * (x[:, periodic] - np.array(domain.lo)[periodic]) / domain.period[periodic]
-    sums = global_sum(comm, np.concatenate([np.sin(turn).sum(axis=0), np.cos(turn).sum(axis=0)]))
+    sums = global_sum(comm, np.concatenate([mass @ np.sin(turn), mass @ np.cos(turn)]))
     angle = np.arctan2(sums[:len(periodic)], sums[len(periodic):])
     centre[periodic] = np.array(domain.lo)[periodic] + domain.period[periodic] * angle / (2 * np.pi)
     return domain.nearest_image(x - centre)
 
 
-def _front_and_volume(comm, state, local, physics, fluid):
-    """front_x: the largest x of fluid particles with >= 5 fluid neighbours within h; volume:
-    the area of the Delaunay triangles of the fluid and boundary particles that have a fluid
-    corner and all edges below 3 spacings, each counted by the rank that owns its lowest-id
-    corner, unless the triangle's centre lies beyond the tangent of a free-surface corner (gas,
-    as in the cusp where two drops meet). The boundary particles close the strip between a wall
-    and the first fluid layer (without them a box of 0.1 x 0.2 at spacing 0.0042 measured
-    0.01844, with them 0.02006)."""
-    fluid_neighbours = local.count_neighbours(local.fluid_l)
-    x = state["x"][fluid]
-    bulk = fluid_neighbours[fluid] >= FRONT_NEIGHBOURS
-    x_l = local.x
-    ids_l = local.ids
-    front = global_max(comm, x[bulk, 0], empty=np.nan)
-    area = 0.0
-    if len(x_l) >= 3 and local.fluid_l.any():
-        tri = local.triangles()
-        corners = x_l[tri]
-        edges = np.stack([np.linalg.norm(corners[:, a] - corners[:, b], axis=1)
-                          for a, b in ((0, 1), (1, 2), (2, 0))], axis=1)
-        short = (edges < VOLUME_EDGE * physics.spacing).all(axis=1)
-        first = np.argmin(ids_l[tri], axis=1)
-        mine = tri[np.arange(len(tri)), first] < state.n
-        surface_l = local.extend(state["free_surface"])[tri] & local.fluid_l[tri]
-        gas = beyond_surface(corners.mean(axis=1), corners, surface_l,
-                             local.extend(state["normal"])[tri],
-                             SURFACE_TOLERANCE * physics.spacing)
-        keep = short & mine & local.fluid_l[tri].any(axis=1) & ~gas
-        a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]
-        area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
-                            - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])).sum()
-    return front, global_sum(comm, area)
+def fluid_triangles(state, view, spacing):
+    """(triangles, areas) of the local Delaunay triangles of the fluid and boundary particles
+    that count as fluid: a fluid corner, every edge below VOLUME_EDGE spacings, and the centre not
+    beyond the tangent of a free-surface corner (gas, as in the cusp where two drops meet). The
+    boundary particles close the strip between a wall and the first fluid layer (without them a
+    box of 0.1 x 0.2 at spacing 0.0042 measured 0.01844, with them 0.02006) (collective: exchanges
+    the surface flags and normals)."""
+    surface_l = view.extend(state["free_surface"]) & view.fluid_l
+    normal_l = view.extend(state["normal"])
+    tri = view.triangles()
+    corners = view.x[tri]
+    edges = np.stack([np.linalg.norm(corners[:, a] - corners[:, b], axis=1) for a, b in _EDGES],
+                     axis=1)
+    keep = (edges < VOLUME_EDGE * spacing).all(axis=1) & view.fluid_l[tri].any(axis=1)
+    keep &= ~beyond_surface(corners.mean(axis=1), corners, surface_l[tri], normal_l[tri],
+                            SURFACE_TOLERANCE * spacing)
+    a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]
+    areas = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                         - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
+    return tri[keep], areas
+
+
+def surface_edges(state, view, triangles):
+    """The free surface as the local edges between two fluid particles that belong to one fluid
+    triangle only: (first ends, second ends (local indices), lengths, counted here: the lower-id
+    end is owned)."""
+    if not len(triangles):
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0), np.zeros(0, dtype=bool)
+    pairs = triangles[:, list(_EDGES)].reshape(-1, 2)  # the local ends of every edge
+    keys = np.sort(view.ids[pairs], axis=1)  # the same edge, either way round
+    _, first, count = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    edge = pairs[first[count == 1]]
+    edge = edge[view.fluid_l[edge].all(axis=1)]
+    ids = view.ids[edge]
+    low = np.where(ids[:, 0] < ids[:, 1], edge[:, 0], edge[:, 1])
+    length = np.linalg.norm(view.x[edge[:, 0]] - view.x[edge[:, 1]], axis=1)
+    return edge[:, 0], edge[:, 1], length, low < state.n
+
+
+def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
+    """The fluid's volume: the area of the fluid triangles (each counted by the owner of its
+    lowest-id corner) and the skin of half a spacing that the free-surface particles stand for
+    beyond their own centres, spacing / 2 times the free surface's length (collective).
+    Without the skin, two surfaces that meet added the width of the gap between them at once
+    (3.4% of two colliding unit blocks)."""
+    lowest = triangles[np.arange(len(triangles)), np.argmin(view.ids[triangles], axis=1)]
+    skin = 0.5 * spacing * edges[2][edges[3]].sum()
+    return global_sum(comm, areas[lowest < state.n].sum() + skin)
+
+
+def voronoi_shares(corners, areas):
+    """Each corner's share of its triangle (n x 3, the rows summing to the areas): the part of
+    the triangle nearest to it (Meyer et al. 2003), (|ab|^2 cot C + |ac|^2 cot B) / 8 for
+    corner a, with A/2 to an obtuse corner and A/4 to the other two of an obtuse triangle. The
+    shares of a cell do not depend on how the Delaunay triangulation splits a cocircular
+    quadrilateral: with a third of the area per corner instead, the particles of a square
+    lattice weighed 2/3 to 4/3 h^2 as Qhull chose the diagonals, differently on 1 and 2 ranks."""
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    twice = np.maximum(2.0 * areas, np.finfo(float).tiny)
+    cot = np.stack([np.einsum("ij,ij->i", q - p, r - p) / twice
+                    for p, q, r in ((a, b, c), (b, c, a), (c, a, b))], axis=1)
+    squared = np.stack([np.einsum("ij,ij->i", q - p, q - p)
+                        for p, q in ((b, c), (c, a), (a, b))], axis=1)  # opposite corner k
+    shares = np.stack([(squared[:, 2] * cot[:, 2] + squared[:, 1] * cot[:, 1]),
+                       (squared[:, 0] * cot[:, 0] + squared[:, 2] * cot[:, 2]),
+                       (squared[:, 1] * cot[:, 1] + squared[:, 0] * cot[:, 0])], axis=1) / 8.0
+    obtuse = cot < 0.0
+    fallback = np.where(obtuse, 0.5, 0.25) * areas[:, None]
+    return np.where(obtuse.any(axis=1)[:, None], fallback, shares)
+
+
+def particle_volumes(state, view, triangles, areas, spacing):
+    """Each owned particle's volume: its Voronoi shares (voronoi_shares) of the fluid triangles
+    it is a fluid corner of, the shares of a triangle's boundary corners given to its fluid
+    corners in proportion; spacing^2 for a fluid particle in none (local). The skin of the
+    free surface is left out: with it in the masses of the surface particles, the kinetic energy
+    of two colliding inviscid blocks rose by 10% after the impact as the jets of surface
+    particles sped up; without it, it stays within 1% (docs/design-notes.md)."""
+    fluid_corner = view.fluid_l[triangles]
+    shares = voronoi_shares(view.x[triangles], areas) * fluid_corner
+    total = shares.sum(axis=1)
+    shares *= np.where(total > 0.0, areas / np.where(total > 0.0, total, 1.0), 0.0)[:, None]
+    owned = fluid_corner & (triangles < state.n)
+    volumes = np.bincount(triangles[owned], weights=shares[owned], minlength=state.n)
+    lone = (state["kind"] == FLUID) & (volumes == 0)
+    volumes[lone] = spacing ** 2
+    return volumes
+
+
+class Invariants:
+    """What a run keeps, over its rows: the largest changes from the first row of the volume,
+    the momentum and the angular momentum, and the largest rise of total + dissipated energy
+    (for summary.json; rank-independent: every rank sees the same rows)."""
+
+    def __init__(self):
+        self.first = None
+        self.worst = {"volume_change": 0.0, "momentum_change": 0.0,
+                      "angular_momentum_change": 0.0, "energy_rise": 0.0}
+        self.smallest_dt = np.inf
+
+    def update(self, row):
+        if self.first is None:
+            self.first = dict(row)
+        f, w = self.first, self.worst
+        w["volume_change"] = max(w["volume_change"], abs(row["volume"] / f["volume"] - 1)
+                                 if f["volume"] else 0.0)
+        w["momentum_change"] = max(w["momentum_change"], float(np.hypot(
+            row["momentum_x"] - f["momentum_x"], row["momentum_y"] - f["momentum_y"])))
+        w["angular_momentum_change"] = max(w["angular_momentum_change"],
+                                           abs(row["angular_momentum"] - f["angular_momentum"]))
+        budget = row["total_energy"] + row["dissipated_energy"]
+        w["energy_rise"] = max(w["energy_rise"], budget - f["total_energy"]
+                               - f["dissipated_energy"])
+        self.smallest_dt = min(self.smallest_dt, row["dt"])
+
+    def summary(self):
+        out = dict(self.worst, smallest_dt=float(self.smallest_dt))
+        if self.first is not None:
+            out.update(first_total_energy=self.first["total_energy"] +
+                       self.first["dissipated_energy"],
+                       first_momentum=float(np.hypot(self.first["momentum_x"],
+                                                     self.first["momentum_y"])),
+                       first_angular_momentum=self.first["angular_momentum"])
+        return out

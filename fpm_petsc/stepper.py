@@ -16,9 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .diagnostics import VOLUME_EDGE
 from .geometry import FLUID
-from .kernels.taylor import linear_fit
-from .parallel import RCB, first_given, global_count, migrate, needs_rebalance
+from .kernels.taylor import linear_fit, weight
+from .parallel import (RCB, first_given, global_count, global_max, global_sum, migrate,
+                       needs_rebalance)
 from .pressure import PoissonSystem
 from .view import LocalView
 from .wls import (DIRICHLET, INTERIOR, DegenerateStencilError, derivative_stencils,
@@ -53,6 +55,11 @@ class StepInfo:
     particles_removed: int = 0  # by management (merges)
     particles_entered: int = 0  # through inflow boundaries
     particles_left: int = 0  # through outflow boundaries
+    particles_clamped: int = 0  # pushed back from a wall
+    filter_damping: float = 0.0  # the share of the fluid's sum |v|^2 the velocity filter took
+    divergence_max: float = 0.0  # of |div v| dt over the fluid after the correction
+    divergence_rms: float = 0.0
+    dissipation: np.ndarray = None  # 2 mu D : D of the owned particles (viscosity), or None
 
     def count(self, counts):
         for name, number in counts.items():
@@ -70,7 +77,9 @@ class Stepper:
         self.timers = timers
         self._decomposition = decomposition
         self.views = _Views(self)
-        self.halo_width = max([physics.h] + [part.halo_width() for part in self.parts])
+        # ghosts as far as the stencils, the parts and the diagnostics' triangles reach
+        self.halo_width = max([physics.h, VOLUME_EDGE * physics.spacing]
+                              + [part.halo_width() for part in self.parts])
 
     @property
     def decomposition(self):
@@ -149,6 +158,18 @@ class Stepper:
         self._each("after_correction", flow)
         info.pressure_iterations, info.pressure_residual = solve.iterations, solve.residual
         info.pressure_converged = solve.converged
+        info.divergence_max, info.divergence_rms = self._divergence_left(flow)
+
+    def _divergence_left(self, flow):
+        """(max, RMS) over the fluid of |div v| dt after the correction: the relative volume
+        error the step leaves, with the boundary particles carrying what they would carry into
+        div v* of a step that ends here (no increment, no body force) (collective)."""
+        after = Flow(flow.state, flow.view, flow.ops, flow.dt, self.physics, self.parts,
+                     body_force=False)  # v* = the new velocity, no increment
+        div = np.abs(flow.ops.div(after.divergence_velocity_l())[flow.fluid]) * flow.dt
+        n = global_count(self.comm, flow.fluid)
+        return (global_max(self.comm, div, empty=0.0),
+                float(np.sqrt(global_sum(self.comm, div @ div) / max(n, 1))))
 
     def check_stencils(self, state):
         """Every fluid particle must start with a full second-order neighbourhood: the first
@@ -200,6 +221,8 @@ class Stepper:
         source = ph.rho / flow.dt * flow.ops.div(v_div_l)
         rows = poisson_rows(view.x, view.neighbours, ph.h, conditions.row_kind, state["normal"],
                             alpha=ph.alpha)
+        weak = (flow.ops.min_eig < ph.fallback_eigenvalue) & (conditions.row_kind != DIRICHLET)
+        _interpolation_rows(rows, view, np.flatnonzero(weak), ph)
         rhs = rows.rhs(source, ph.rho * flow.normal_acceleration, conditions.dirichlet)
         fixed = global_count(self.comm, (conditions.row_kind == DIRICHLET) & view.active)
         system = PoissonSystem(coupling=rows.coupling, rhs=rhs, halo=view.halo,
@@ -232,13 +255,15 @@ class Flow:
     each particle's normal, and what the boundary particles carry into the viscous term and
     into div v*."""
 
-    def __init__(self, state, view, ops, dt, physics, parts):
+    def __init__(self, state, view, ops, dt, physics, parts, body_force=True):
         self.state, self.view, self.ops, self.dt = state, view, ops, dt
         self.physics = physics
         self._parts = parts
         self.fluid = state["kind"] == FLUID
+        self.v_n = state["v"]  # the velocities the step starts from (the correction replaces them)
         self.v_star = state["v"].copy()
-        forces = [a for a in (p.normal_acceleration(state) for p in parts) if a is not None]
+        forces = [a for a in (p.normal_acceleration(state) for p in parts if body_force)
+                  if a is not None]
         self.normal_acceleration = sum(forces) if forces else np.zeros(state.n)
         self._means = {}
         self._v_div_l = None
@@ -306,6 +331,30 @@ def _zero_rows(ops, neighbours, rows):
         for m in ops.gradient + [ops.laplacian]:
             m.data[entries] = 0.0
             m.data[diag] = 0.0
+
+
+def _interpolation_rows(rows, view, weak, ph):
+    """The robust fallback of the pressure rows (docs/method.md): a row whose neighbourhood is
+    too weak for the second-order fit with its constraint rows (the stencils' fallback rows)
+    says that p_i is the weighted linear fit of its neighbours' pressures (the weighted mean
+    where even that is degenerate), with no source: as their stencils drop the Laplacian, the
+    equation is not imposed there. Measured: in a metre-scale dam break's splash at a wall, such
+    a row with 5 neighbours had coefficients up to 8.8 (sum of |c| 17.9), its pressure went to
+    -2.2e6 Pa and the next step's speeds to 168 m/s."""
+    nbrs = view.neighbours
+    coupling = rows.coupling
+    for i in weak:
+        j = nbrs.idx[nbrs.ptr[i]:nbrs.ptr[i + 1]]
+        d = (view.x[j] - view.x[i]) / ph.h
+        fit = linear_fit(d, ph.alpha, ph.fallback_eigenvalue)
+        if fit is None:
+            w = weight((d * d).sum(axis=1), ph.alpha)
+            coef = w / max(w.sum(), 1e-300)
+        else:
+            coef = fit[0]
+        coupling.data[coupling.indptr[i]:coupling.indptr[i + 1]] = coef
+    rows.c_lap[weak] = 0.0
+    rows.c_neu[weak] = 0.0
 
 
 def _linear_fallback(ops, view, rows, ph):
