@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..diagnostics import COLUMNS
-from ..geometry import FLUID, _polygon
+from ..geometry import FLUID
 from ..io.results import read_diagnostics, read_snapshot, snapshot_paths
 from ..scene import Field
 
@@ -66,7 +66,7 @@ def body_area(body):
     """The area of one [[body]] (the shoelace formula for the polygonal ones)."""
     if body.shape == "disk":
         return math.pi * body.params["radius"] ** 2
-    v = _polygon(body)
+    v = body.polygon()
     return 0.5 * float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
 
 
@@ -311,7 +311,7 @@ def _fluid_heights(scene):
             tops.append(y + r)
             bottoms.append(y - r)
         else:
-            y = _polygon(body)[:, 1]
+            y = body.polygon()[:, 1]
             tops.append(y.max())
             bottoms.append(y.min())
     return max(tops), min(bottoms)
