@@ -93,6 +93,10 @@ SECTIONS = {
            help="local iteration: p += omega (fit - p); the paper's is 1; above 1 (SOR) only "
                 "with the gauss-seidel sweep"),
         _f("petsc_options", "table", {}, help="options for the PETSc KSP (prefix fpm_pressure_)"),
+        _f("projection", "str", "euler", choices=("euler", "midpoint"),
+           help="euler: the paper's step (move with v^n, project at the new positions); "
+                "midpoint: project at the half step and reflect, second order in time "
+                "(scenes without walls, open boundaries or gravity)"),
     ],
     "time": [
         _f("cfl", "float", 0.25, low=0.0, low_open=True, high=1.0, help="dt <= cfl h / max speed"),
@@ -437,6 +441,11 @@ def parse(text, path="<scene>"):
         raise SceneError(path, "pressure.relaxation",
                          f"{pressure['relaxation']:g} > 1 needs sweep = \"gauss-seidel\" (Jacobi "
                          "sweeps diverge over-relaxed)")
+    if pressure["projection"] == "midpoint" and (walls or boundaries
+                                                 or any(sections["fluid"]["gravity"])):
+        raise SceneError(path, "pressure.projection",
+                         '"midpoint" is for scenes without walls, open boundaries or gravity '
+                         "(their parts act on whole steps)")
     _check_domain(path, sections["domain"], bodies, walls, boundaries, particles)
     if sections["output"]["directory"] is None:
         sections["output"]["directory"] = os.path.join("out", sections["scene"]["name"])

@@ -105,22 +105,47 @@ class Stepper:
         return values
 
     def step(self, state, dt):
-        """Advance `state` by dt in place; returns the StepInfo (collective)."""
+        """Advance `state` by dt in place; returns the StepInfo (collective).
+
+        The paper's step (projection = "euler") moves the particles with v^n and projects at
+        x^{n+1}: with an exact projection |v^{n+1}|^2 = |v*|^2 - dt^2 |grad p / rho|^2, an
+        energy loss first order in dt (the Taylor-Green vortex's 2.7% at t = 0.2 at 50
+        across, docs/validation.md). The midpoint step (projection = "midpoint") moves half a
+        step, x^{n+1/2} = x^n + dt v^n / 2, projects there with dt / 2,
+        v^{n+1/2} = P (v^n + dt nu Lap v^n / 2), reflects, v^{n+1} = 2 v^{n+1/2} - v^n, and
+        moves the second half, x^{n+1} = x^{n+1/2} + dt v^{n+1} / 2: second order, and with
+        an orthogonal projection the pressure would do no work (|v^{n+1}| = |v^n|); the WLS
+        projection is not orthogonal, and an inviscid vortex lost 1.2% of its energy in 5
+        midpoint steps against 8.1% in the paper's (tests/test_midpoint.py)."""
         info = StepInfo()
         for counts in self._each("before_move", state, self.views):
             info.count(counts)
-        with self.timers("move"):
-            state.arrays["x"] += dt * state["v"]  # walls are at rest
-        for counts in self._each("after_move", state):
-            info.count(counts)
-        self.views.forget()
+        half = self.physics.midpoint
+        self._move(state, 0.5 * dt if half else dt, info)
         view, ops, info.fallback_rows = self.geometry(state)
-        self.advance_velocity(state, view, ops, dt, info)
+        if half:
+            v_n = state["v"].copy()
+            self.advance_velocity(state, view, ops, 0.5 * dt, info)
+            state.arrays["v"] = 2.0 * state["v"] - v_n
+            view.destroy()
+            self._move(state, 0.5 * dt, info)
+        else:
+            self.advance_velocity(state, view, ops, dt, info)
         self._each("report", state, info)
-        self.views.keep(view)  # the positions do not move until the next step
+        if not half:
+            self.views.keep(view)  # the positions do not move until the next step
         state.time += dt
         state.step += 1
         return info
+
+    def _move(self, state, dt, info):
+        """x += dt v (walls are at rest), then the parts' after_move (the walls' push-back, the
+        periodic wrap); the views of the old positions are forgotten."""
+        with self.timers("move"):
+            state.arrays["x"] += dt * state["v"]
+        for counts in self._each("after_move", state):
+            info.count(counts)
+        self.views.forget()
 
     def geometry(self, state, stencils=True):
         """Everything that depends on the positions only: distribution, ghosts, neighbours, the

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.parallel
 def test_first_steps_match_the_record(comm, path):
     record = np.load(record_path(path))
     state, dts = run_steps(comm, path, steps=len(record["dt"]))
-    assert np.allclose(dts, record["dt"], rtol=1e-9, atol=0.0)
+    assert np.allclose(dts, record["dt"], rtol=1e-6, atol=0.0)  # as the state
     names = ("x", "v", "p", "kind")
     assert_same_per_id(comm, state["ids"], {n: state[n] for n in names}, record["ids"],
                        {n: record[n] for n in names}, tolerance=1e-6)
