@@ -5,7 +5,9 @@ jittered or stratified-random inside if asked, with particles placed along curve
 outlines at about the spacing and the interior kept half a spacing inside them
 (docs/design-notes.md, "Filling bodies and walls": clipped lattices without boundary particles
 blew up). Fluid particles closer than
-0.9 spacings to a wall or boundary are left out: the first fluid layer sits a spacing from it.
+`particles.wall_clearance` (0.9) spacings to a wall or boundary are left out: the first fluid
+layer sits a spacing from it. `particles.displaced_fraction` of the particles, picked at random,
+are then shifted by `particles.displacement` spacings in a random direction (displace).
 Walls, inflow and outflow boundaries are polylines with the fluid on their left; their particles
 carry the outward (away from the fluid) unit normal. Candidate k of body b gets the permanent id
 offset_b + k, the same on any rank count.
@@ -170,6 +172,19 @@ def _shift(k, layout, jitter, seed, step):
     return amplitude * step * (2 * u - 1)
 
 
+def displace(x, k, fraction, distance, seed):
+    """Candidates k picked with probability `fraction` (u_3(k) < fraction) moved by `distance`
+    in the direction of the angle a = 2 pi u_4(k): x_k += distance (cos a, sin a), with u_s the
+    counter-based uniform numbers of stream s (the same particles on any number of ranks)."""
+    if fraction <= 0.0 or len(k) == 0:
+        return x
+    picked = hashed_uniform(seed, k, 3) < fraction
+    angle = 2 * np.pi * hashed_uniform(seed, k[picked], 4)
+    x = x.copy()
+    x[picked] += distance * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return x
+
+
 def wall_points(wall, dx):
     """(positions, outward unit normals) of the particles along a wall (or boundary) polyline."""
     line = np.array(wall.polyline, dtype=np.float64)
@@ -258,9 +273,11 @@ def initial_particles(scene, rank=0, size=1):
         k = index_share(count, rank, size)
         x, keep = place(k, settings["layout"], settings["jitter"], settings["seed"] + offset,
                         settings["outline_jitter"])
+        x = displace(x, k, settings["displaced_fraction"], settings["displacement"] * dx,
+                     settings["seed"] + offset)
         if scene.walls or scene.boundaries:
             _, near, _ = nearest_wall(scene.walls + scene.boundaries, x)
-            keep &= near >= 0.9 * dx
+            keep &= near >= settings["wall_clearance"] * dx
         x, k = x[keep], k[keep]
         v, p = _initial_fields(scene, b, x)
         parts.append(Particles(x=x, v=v, p=p,

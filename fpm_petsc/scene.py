@@ -67,6 +67,14 @@ SECTIONS = {
         _f("outline_jitter", "float", 0.0, low=0.0, high=0.3,
            help="the outline particles of disks and polygons shifted along their normal by up "
                 "to this many spacings, at random (0: on the outline)"),
+        _f("displaced_fraction", "float", 0.0, low=0.0, high=1.0,
+           help="this share of each body's particles, picked at random, shifted by "
+                "`displacement` spacings in a random direction (0: none)"),
+        _f("displacement", "float", 0.5, low=0.0, high=1.0,
+           help="the shift of the displaced particles, in spacings"),
+        _f("wall_clearance", "float", 0.9, low=0.0, high=1.0,
+           help="fluid particles closer than this many spacings to a wall or boundary are "
+                "left out"),
         _f("alpha", "float", 6.0, low=0.0, low_open=True, help="Gaussian weight exp(-alpha r^2/h^2)"),
         _f("surface_circle", "float", 0.75, low=0.5, high=1.0,
            help="beta: empty-circle radius / h for free-surface detection"),

@@ -67,8 +67,10 @@ def _enclosed(comm, scene, state):
 def _check_bodies(comm, scene, arrays):
     fluid = arrays["kind"] == FLUID
     if global_count(comm, fluid) == 0:
+        clearance = scene.particles["wall_clearance"]
         raise SceneError(scene.path, "body", "the bodies hold no fluid particle (all lie within "
-                                             "0.9 spacings of a wall, or are too small)")
+                                             f"{clearance:g} spacings of a wall, or are too "
+                                             "small)")
     if scene.walls:
         behind, _, _ = nearest_wall(scene.walls, arrays["x"][fluid])
         worst = global_max(comm, behind, empty=-np.inf)
