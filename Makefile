@@ -16,7 +16,7 @@ DEBS := python3-petsc4py python3-mpi4py openmpi-bin python3-h5py-mpi python3-mes
 STAMP := $(VENV)/.installed
 SOURCES := setup.py $(wildcard src/*.c src/*.h src/*.pyx)
 
-.PHONY: install demo test bench validate clean check-paraview paraview-debs
+.PHONY: install demo test bench validate stability clean check-paraview paraview-debs
 
 install: $(STAMP)
 
@@ -51,6 +51,11 @@ bench: install
 
 validate: install
 	$(PY) scripts/validate.py --output out/validation
+
+# The hard cases of cases/hard/ on 2 ranks, judged by the checks of issue 10; the report is
+# docs/stability.md (STABILITY_ARGS="--fast" for the fast subset, "--cases NAME ..." for some).
+stability: install
+	$(PY) scripts/stability.py --output out/stability $(STABILITY_ARGS)
 
 # ParaView on the demo's run (the demo first if it has not run), apart from `make install` and
 # `make test`: paraview is 430 MB installed, 176 Debian packages with what it pulls in. pvbatch
