@@ -292,25 +292,28 @@ def energy_checks(scene, d):
     1% of its value at the start of each stretch between impacts."""
     e, budget = d["total_energy"], d["total_energy"] + d["dissipated_energy"]
     e0 = e[0]
+    volume = 100 * (d["volume"] / d["volume"][0] - 1)  # the masses are the measured volumes
     scale = abs(e0) if e0 != 0 else float(np.max(d["kinetic_energy"]))
     checks = []
     for label, series in (("total energy E", e), ("E + dissipated", budget)):
         rise = series - series[0]
         k = int(np.argmax(rise))
         checks.append((f"{label}: largest rise / E_0", f"{100 * rise[k] / scale:+.3f}% at "
-                       f"t = {d['time'][k]:.4g} (E_0 {e0:.4g})", f"< {100 * ENERGY:g}%",
-                       rise[k] <= ENERGY * scale))
+                       f"t = {d['time'][k]:.4g} (E_0 {e0:.4g}; volume then {volume[k]:+.2f}%)",
+                       f"< {100 * ENERGY:g}%", rise[k] <= ENERGY * scale))
     if scene.fluid["viscosity"] == 0:
         for lo, hi in stretches(scene, d):
             inside = (d["time"] >= lo) & (d["time"] <= hi)
             if inside.sum() < 2:
                 continue
             first = np.flatnonzero(inside)[0]
-            dev = np.abs(e[inside] - e[first]) / abs(e[first])
-            k = int(np.argmax(dev))
+            change = (e[inside] - e[first]) / abs(e[first])
+            k = int(np.argmax(np.abs(change)))
+            at = np.flatnonzero(inside)[k]
             checks.append((f"inviscid: E kept for t in [{lo:.4g}, {min(hi, d['time'][-1]):.4g}]",
-                           f"{100 * dev[k]:.3f}% at t = {d['time'][inside][k]:.4g}",
-                           f"< {100 * INVISCID:g}%", dev[k] <= INVISCID))
+                           f"{100 * change[k]:+.3f}% at t = {d['time'][at]:.4g} (volume then "
+                           f"{volume[at] - volume[first]:+.2f}%)", f"within {100 * INVISCID:g}%",
+                           abs(change[k]) <= INVISCID))
     return checks
 
 
@@ -412,8 +415,9 @@ def fallbacks(d, summary):
 
 
 def onset(scene, d, snaps, summary, checks):
-    """Where a failure starts, for the report: for each failed check the first row at which
-    its quantity crossed the target, and the signs around it (max speed, fallback rows,
+    """Where a failure starts, for the report: the first row at which the volume, the energy,
+    the momenta (in a free system) crossed their targets or the max speed doubled, and the signs
+    around it (max speed, fallback rows,
     clamped, filled, merged, filter, pressure iterations, mean pressure; the fastest particle
     of the first snapshot after it). None when every check passed."""
     if all(ok for *_, ok in checks):
@@ -432,6 +436,17 @@ def onset(scene, d, snaps, summary, checks):
         above = np.flatnonzero(series > limit)
         if len(above):
             crossings.append((label, int(above[0])))
+    if free_system(scene):
+        p_ref = reference_momentum(scene, d, snaps)
+        dp = np.hypot(d["momentum_x"] - d["momentum_x"][0], d["momentum_y"] - d["momentum_y"][0])
+        l_ref = max(abs(d["angular_momentum"][0]), p_ref * math.sqrt(d["volume"][0] / math.pi))
+        dl = np.abs(d["angular_momentum"] - d["angular_momentum"][0])
+        for label, series in (("momentum change above 1% of P_ref", dp / (MOMENTUM * p_ref)),
+                              ("angular momentum change above 2% of L_ref",
+                               dl / (ANGULAR * l_ref))):
+            above = np.flatnonzero(series > 1)
+            if len(above):
+                crossings.append((label, int(above[0])))
     speed = d["max_speed"]
     growth = np.flatnonzero(speed > 2 * np.maximum.accumulate(
         np.concatenate([[speed[0]], speed[:-1]])))
@@ -585,7 +600,7 @@ CHECKS_TEXT = """\
   at a wall (pushed back to a quarter spacing), holes filled, pairs merged (totals and the most
   in one step), the velocity filter's share of sum v^2 (mean and largest).
 - **where it starts** (failed cases): the first row at which the volume, the energy (1% and
-  0.1%) crossed their targets or the max speed doubled in a step, with that row's fallback
+  0.1%), the momenta crossed their targets or the max speed doubled in a step, with that row's fallback
   counts against their medians and the fastest particle of the first snapshot after it."""
 
 
