@@ -204,6 +204,13 @@ def evaluate(name, directory):
     return result
 
 
+def _pct(x, sign=True):
+    """x as a percentage, three decimals, or three digits when it is huge."""
+    value = 100 * float(x)
+    text = f"{value:+.3f}" if abs(value) < 1e4 else f"{value:+.3g}"
+    return (text if sign else text.lstrip("+")) + "%"
+
+
 def common_checks(name, scene, d, snaps, summary, record):
     """The checks every case takes (item 3 of issue 10): the run ends, no NaN, no particle
     through a wall, the volume, the momenta where nothing outside acts, the energy."""
@@ -278,9 +285,9 @@ def momentum_checks(scene, d, snaps):
     dl = np.abs(d["angular_momentum"] - l0)
     j = int(np.argmax(dl))
     return [
-        ("momentum change / P_ref", f"{100 * dp[k] / p_ref:.3f}% at t = {d['time'][k]:.4g} "
+        ("momentum change / P_ref", f"{_pct(dp[k] / p_ref, False)} at t = {d['time'][k]:.4g} "
          f"(P_ref {p_ref:.4g})", f"< {100 * MOMENTUM:g}%", dp[k] <= MOMENTUM * p_ref),
-        ("angular momentum change / L_ref", f"{100 * dl[j] / l_ref:.3f}% at t = "
+        ("angular momentum change / L_ref", f"{_pct(dl[j] / l_ref, False)} at t = "
          f"{d['time'][j]:.4g} (L_0 {l0:.4g}, L_ref {l_ref:.4g})", f"< {100 * ANGULAR:g}%",
          dl[j] <= ANGULAR * l_ref),
     ]
@@ -298,7 +305,7 @@ def energy_checks(scene, d):
     for label, series in (("total energy E", e), ("E + dissipated", budget)):
         rise = series - series[0]
         k = int(np.argmax(rise))
-        checks.append((f"{label}: largest rise / E_0", f"{100 * rise[k] / scale:+.3f}% at "
+        checks.append((f"{label}: largest rise / E_0", f"{_pct(rise[k] / scale)} at "
                        f"t = {d['time'][k]:.4g} (E_0 {e0:.4g}; volume then {volume[k]:+.2f}%)",
                        f"< {100 * ENERGY:g}%", rise[k] <= ENERGY * scale))
     if scene.fluid["viscosity"] == 0:
@@ -311,7 +318,7 @@ def energy_checks(scene, d):
             k = int(np.argmax(np.abs(change)))
             at = np.flatnonzero(inside)[k]
             checks.append((f"inviscid: E kept for t in [{lo:.4g}, {min(hi, d['time'][-1]):.4g}]",
-                           f"{100 * change[k]:+.3f}% at t = {d['time'][at]:.4g} (volume then "
+                           f"{_pct(change[k])} at t = {d['time'][at]:.4g} (volume then "
                            f"{volume[at] - volume[first]:+.2f}%)", f"within {100 * INVISCID:g}%",
                            abs(change[k]) <= INVISCID))
     return checks
