@@ -1,17 +1,22 @@
 """The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks.
 
-Mass-weighted sums give each fluid particle its own volume: the area of the fluid's Delaunay
-triangles (fluid_triangles) shared equally among each triangle's fluid corners, so that the
-volumes add up to the `volume` column (a particle in no such triangle, a lone droplet, counts
-its spacing squared). With m_i = rho V_i:
+The volume is the area of the fluid's Delaunay triangles (fluid_triangles) and the skin of half
+a spacing beyond the free-surface particles (fluid_volume). Each particle carries its mass m_i
+(start.weigh: rho times its own first volume, particle_volumes: its Voronoi share of them;
+particle management moves mass between particles and keeps the total). With them:
 
     momentum P = sum m_i v_i, kinetic energy K = sum m_i |v_i|^2 / 2,
     angular momentum L = sum m_i (r_i x v_i), r_i = x_i - (sum m_i x_i) / (sum m_i),
-    potential energy U = -sum m_i g . x_i (zero at x = 0),
+    potential energy U = -sum m_i g . (x_i + dt v_i / 2) (zero at x = 0): the step moves the
+    particles with the velocity of the step before, x^{n+1} = x^n + dt v^n, then updates the
+    velocity at x^{n+1}: symplectic Euler, whose energy is kept (a free fall's exactly) with the
+    potential taken halfway along the next move; at x^{n+1} itself the total energy of a
+    collapsing column rose by dt^2 |g|^2 / 2 per unit mass every step (0.2% of a metre-scale
+    dam break's by t = 0.4 s at dt = 1 ms, docs/design-notes.md),
     surface energy S = sigma * (length of the free surface: the fluid-fluid edges of the fluid
-    triangles that belong to one triangle only),
+    triangles that belong to one triangle only, surface_edges),
     total energy E = K + U + S; dissipated energy D = int Phi dt with the viscous dissipation
-    Phi = sum V_i 2 mu D_i : D_i (D the strain rate; the viscosity part gives 2 mu D : D).
+    Phi = sum (m_i / rho) 2 mu D_i : D_i (D the strain rate; the viscosity part gives 2 mu D : D).
 
 Without viscosity, impacts or numerical losses E + D stays at its first value; the run's summary
 reports how far it rose above it.
@@ -33,28 +38,30 @@ VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings
 _EDGES = ((0, 1), (1, 2), (2, 0))
 
 
-def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None):
+def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None, dt=0.0):
     """The physical columns for the owned particles of all ranks (collective), with `view` the
     step's view of the positions the state now has; gravity (a vector or None), sigma and the
     viscous dissipation density 2 mu D:D of the owned particles (or None) for the energies.
     The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
-    integrates it into dissipated_energy)."""
+    integrates it into dissipated_energy), the fluid's mass as "mass". dt: the step's."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
     n = global_count(comm, fluid)
     triangles, areas = fluid_triangles(state, view, physics.spacing)
-    volume_of = particle_volumes(state, view, triangles, areas, physics.spacing)
-    mass = physics.rho * volume_of[fluid]
+    mass = state["mass"][fluid]
     total_mass = global_sum(comm, mass.sum())
     momentum = global_sum(comm, mass @ v if len(v) else np.zeros(2))
     centre = global_sum(comm, mass @ x if len(x) else np.zeros(2)) / max(total_mass, 1e-300)
     r = x - centre
     kinetic = global_sum(comm, 0.5 * mass @ (v * v).sum(axis=1))
-    potential = global_sum(comm, -mass @ (x @ gravity)) if gravity is not None else 0.0
-    surface = sigma * surface_length(comm, state, view, triangles) if sigma > 0 else 0.0
+    potential = 0.0
+    if gravity is not None:  # halfway along the next move (see the module's docstring)
+        potential = global_sum(comm, -mass @ ((x + 0.5 * dt * v) @ gravity))
+    edges = surface_edges(state, view, triangles)
+    surface = sigma * global_sum(comm, edges[2][edges[3]].sum()) if sigma > 0 else 0.0
     rate = 0.0
     if dissipation is not None:
-        rate = global_sum(comm, volume_of[fluid] @ dissipation[fluid])
+        rate = global_sum(comm, mass @ dissipation[fluid]) / physics.rho
     fluid_neighbours = view.count_neighbours(view.fluid_l)[fluid]
     return {
         "n_fluid": n,
@@ -66,10 +73,10 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
         "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
         "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
         "front_x": global_max(comm, x[fluid_neighbours >= FRONT_NEIGHBOURS, 0], empty=np.nan),
-        "volume": global_sum(comm, volume_of[fluid].sum()),
+        "volume": fluid_volume(comm, state, view, triangles, areas, edges, physics.spacing),
         "potential_energy": potential, "surface_energy": surface,
         "total_energy": kinetic + potential + surface,
-        "dissipation_rate": rate,
+        "dissipation_rate": rate, "mass": total_mass,
     }
 
 
@@ -95,36 +102,72 @@ def fluid_triangles(state, view, spacing):
     return tri[keep], areas
 
 
+def surface_edges(state, view, triangles):
+    """The free surface as the local edges between two fluid particles that belong to one fluid
+    triangle only: (first ends, second ends (local indices), lengths, counted here: the lower-id
+    end is owned)."""
+    if not len(triangles):
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0), np.zeros(0, dtype=bool)
+    pairs = triangles[:, list(_EDGES)].reshape(-1, 2)  # the local ends of every edge
+    keys = np.sort(view.ids[pairs], axis=1)  # the same edge, either way round
+    _, first, count = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    edge = pairs[first[count == 1]]
+    edge = edge[view.fluid_l[edge].all(axis=1)]
+    ids = view.ids[edge]
+    low = np.where(ids[:, 0] < ids[:, 1], edge[:, 0], edge[:, 1])
+    length = np.linalg.norm(view.x[edge[:, 0]] - view.x[edge[:, 1]], axis=1)
+    return edge[:, 0], edge[:, 1], length, low < state.n
+
+
+def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
+    """The fluid's volume: the area of the fluid triangles (each counted by the owner of its
+    lowest-id corner) and the skin of half a spacing that the free-surface particles stand for
+    beyond their own centres, spacing / 2 times the free surface's length (collective).
+    Without the skin, two surfaces that meet added the width of the gap between them at once
+    (3.4% of two colliding unit blocks)."""
+    lowest = triangles[np.arange(len(triangles)), np.argmin(view.ids[triangles], axis=1)]
+    skin = 0.5 * spacing * edges[2][edges[3]].sum()
+    return global_sum(comm, areas[lowest < state.n].sum() + skin)
+
+
+def voronoi_shares(corners, areas):
+    """Each corner's share of its triangle (n x 3, the rows summing to the areas): the part of
+    the triangle nearest to it (Meyer et al. 2003), (|ab|^2 cot C + |ac|^2 cot B) / 8 for
+    corner a, with A/2 to an obtuse corner and A/4 to the other two of an obtuse triangle. The
+    shares of a cell do not depend on how the Delaunay triangulation splits a cocircular
+    quadrilateral: with a third of the area per corner instead, the particles of a square
+    lattice weighed 2/3 to 4/3 h^2 as Qhull chose the diagonals, differently on 1 and 2 ranks."""
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    twice = np.maximum(2.0 * areas, np.finfo(float).tiny)
+    cot = np.stack([np.einsum("ij,ij->i", q - p, r - p) / twice
+                    for p, q, r in ((a, b, c), (b, c, a), (c, a, b))], axis=1)
+    squared = np.stack([np.einsum("ij,ij->i", q - p, q - p)
+                        for p, q in ((b, c), (c, a), (a, b))], axis=1)  # opposite corner k
+    shares = np.stack([(squared[:, 2] * cot[:, 2] + squared[:, 1] * cot[:, 1]),
+                       (squared[:, 0] * cot[:, 0] + squared[:, 2] * cot[:, 2]),
+                       (squared[:, 1] * cot[:, 1] + squared[:, 0] * cot[:, 0])], axis=1) / 8.0
+    obtuse = cot < 0.0
+    fallback = np.where(obtuse, 0.5, 0.25) * areas[:, None]
+    return np.where(obtuse.any(axis=1)[:, None], fallback, shares)
+
+
 def particle_volumes(state, view, triangles, areas, spacing):
-    """Each owned particle's volume: the shares (area / its fluid corners) of the fluid triangles
-    it is a fluid corner of; spacing^2 for a fluid particle in none (local)."""
+    """Each owned particle's volume: its Voronoi shares (voronoi_shares) of the fluid triangles
+    it is a fluid corner of, the shares of a triangle's boundary corners given to its fluid
+    corners in proportion; spacing^2 for a fluid particle in none (local). The skin of the
+    free surface is left out: with it in the masses of the surface particles, the kinetic energy
+    of two colliding inviscid blocks rose by 10% after the impact as the jets of surface
+    particles sped up; without it, it stays within 1% (docs/design-notes.md)."""
     fluid_corner = view.fluid_l[triangles]
-    share = areas / np.maximum(fluid_corner.sum(axis=1), 1)
-    corners = triangles[fluid_corner]
-    shares = np.repeat(share, fluid_corner.sum(axis=1))
-    owned = corners < state.n
-    volumes = np.bincount(corners[owned], weights=shares[owned], minlength=state.n)
+    shares = voronoi_shares(view.x[triangles], areas) * fluid_corner
+    total = shares.sum(axis=1)
+    shares *= np.where(total > 0.0, areas / np.where(total > 0.0, total, 1.0), 0.0)[:, None]
+    owned = fluid_corner & (triangles < state.n)
+    volumes = np.bincount(triangles[owned], weights=shares[owned], minlength=state.n)
     lone = (state["kind"] == FLUID) & (volumes == 0)
     volumes[lone] = spacing ** 2
     return volumes
-
-
-def surface_length(comm, state, view, triangles):
-    """The length of the free surface over all ranks: the edges between two fluid particles
-    that belong to one fluid triangle only, each counted by the owner of its lower-id end
-    (collective)."""
-    length = 0.0
-    if len(triangles):
-        pairs = triangles[:, list(_EDGES)].reshape(-1, 2)  # the local ends of every edge
-        keys = np.sort(view.ids[pairs], axis=1)  # the same edge, either way round
-        _, first, count = np.unique(keys, axis=0, return_index=True, return_counts=True)
-        edge = pairs[first[count == 1]]
-        ids = view.ids[edge]
-        low = np.where(ids[:, 0] < ids[:, 1], edge[:, 0], edge[:, 1])
-        counted = view.fluid_l[edge].all(axis=1) & (low < state.n)
-        length = np.linalg.norm(view.x[edge[counted, 0]] - view.x[edge[counted, 1]],
-                                axis=1).sum()
-    return global_sum(comm, length)
 
 
 class Invariants:

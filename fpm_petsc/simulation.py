@@ -17,7 +17,7 @@ from .parallel import global_count, global_max
 from .pressure import make_solver
 from .scene import SceneError
 from .signals import SignalFlag, signal_name
-from .start import initial_state, restart_state, step_parts
+from .start import initial_state, restart_state, step_parts, weigh
 from .stepper import Stepper
 from .timers import StageTimers
 from .timestep import TimeStepControl
@@ -48,10 +48,11 @@ class Simulation:
         self.effects = effect_names(self.parts)
         self.timers = StageTimers()
         self.stepper = Stepper(comm, self.physics, self.parts, self._solver(), rcb, self.timers)
-        message = self.stepper.check_stencils(self.state)
-        if message:
+        message = None if self.restarted else self.stepper.check_stencils(self.state)
+        if message:  # only the scene's first cloud is checked: a run's may hold lone droplets
             raise SceneError(scene.path, "particles",
                              message + " (raise smoothing_length or lower spacing)")
+        weigh(comm, self.state, self.stepper.views.current(self.state), self.physics)
         for part in self.parts if self.restarted else ():
             part.restore(meta)
         self.time_step_control = TimeStepControl(comm, scene.time, self.physics.h, self.parts)
@@ -138,7 +139,7 @@ class Simulation:
 
     def _row(self, dt, info, wall):
         row = measure(self.comm, self.state, self.stepper.views.current(self.state),
-                      self.physics, dissipation=info.dissipation, **self._energy_terms)
+                      self.physics, dissipation=info.dissipation, dt=dt, **self._energy_terms)
         self.dissipated += dt * row["dissipation_rate"]
         row.update(step=self.state.step, time=self.state.time, dt=dt,
                    n_free_surface=info.n_free_surface,
