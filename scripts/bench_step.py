@@ -1,0 +1,246 @@
+#!/usr/bin/env python3
+"""The cost of a whole step: the paper's dam break (cases/dam_break.toml) scaled to N particles.
+
+The spacing is scaled so that the scene holds about N particles (fluid and wall), h = 3
+spacings, the random layout of the case. Each (N, ranks) runs as its own `mpirun -n R` job of
+this script: the run is set up, a few warm-up steps are taken, then `--steps` steps of the
+run's loop (time step, step, diagnostics row, health check, the copy of the last good state),
+then `--snapshots` snapshots. Per stage it records the wall and the CPU seconds per step
+(CPU = time.process_time, what a loaded machine does not inflate), the CPU microseconds per
+particle per step (the sum over the ranks: core-microseconds), the peak RSS per particle (the
+sum of the ranks' peaks), the pressure iterations and preconditioner set-ups of each step, and
+the output's seconds and bytes per snapshot.
+
+    .venv/bin/python scripts/bench_step.py --particles 1e4 4e4 1.6e5 --ranks 1 2 \
+        --output out/bench_step
+
+writes out/bench_step/bench_step.json (one record per job, appended to what is there) and
+bench_step.md (a table per job and a summary). Extra PETSc options for the worker (e.g.
+-fpm_pressure_reuse_preconditioner 0) follow `--petsc`.
+"""
+import argparse
+import json
+import os
+import re
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+CASE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "cases", "dam_break.toml")
+FLUID_AREA, WALL_LENGTH = 0.1 * 0.2, 0.4 + 0.6 + 0.4  # of the case: N(s) ~ A / s^2 + L / s
+LOOP_STAGES = ("time_step", "diagnostics", "health", "loop_copy")
+
+
+def _arguments():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--particles", type=float, nargs="+", default=[1e4, 4e4, 1.6e5])
+    parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--steps", type=int, default=10, help="measured steps")
+    parser.add_argument("--warmup", type=int, default=3, help="steps before the measured ones")
+    parser.add_argument("--snapshots", type=int, default=2, help="snapshots written after them")
+    parser.add_argument("--h-factor", type=float, default=3.0, help="h in spacings")
+    parser.add_argument("--output", default="out/bench_step")
+    parser.add_argument("--label", default="", help="a name for these runs in the records")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--petsc", nargs=argparse.REMAINDER, default=[],
+                        help="PETSc options for the workers (the rest of the line)")
+    return parser.parse_args()
+
+
+def spacing_for(n):
+    """The spacing s at which the dam break holds about n particles: n = A / s^2 + L / s."""
+    return (WALL_LENGTH + (WALL_LENGTH ** 2 + 4 * n * FLUID_AREA) ** 0.5) / (2 * n)
+
+
+def scaled_scene(n, h_factor, directory):
+    """The dam break's Scene with about n particles (spacing scaled, h = h_factor spacings)."""
+    from fpm_petsc.scene import parse
+
+    with open(CASE) as f:
+        text = f.read()
+    s = spacing_for(n)
+    text = re.sub(r"(?m)^spacing = .*$", f"spacing = {s!r}", text)
+    text = re.sub(r"(?m)^smoothing_length = .*$", f"smoothing_length = {h_factor * s!r}", text)
+    text = re.sub(r'(?m)^directory = .*$', f"directory = {json.dumps(directory)}", text)
+    return parse(text, CASE)
+
+
+def _loop_step(sim):
+    """One pass of the run's loop (Simulation.run) without snapshots and checkpoints, the loop's
+    own work timed in LOOP_STAGES; returns the StepInfo."""
+    with sim.timers("time_step"):
+        dt = sim.time_step()
+        sim.health.check_dt(sim.state, dt)
+    info = sim.stepper.step(sim.state, dt)
+    with sim.timers("diagnostics"):
+        row = sim._row(dt, info, 0.0)
+    with sim.timers("health"):
+        sim.health.check_step(sim.state, row, info)
+    with sim.timers("loop_copy"):
+        sim.state.copy()  # the loop keeps the last good state
+    return info
+
+
+def _peak_rss_bytes():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kilobytes
+
+
+def worker(args):
+    """Inside mpirun: one job; rank 0 prints the record as one JSON line."""
+    import fpm_petsc  # noqa: F401  (puts Debian's petsc4py on the path)
+    import petsc4py
+
+    petsc4py.init([sys.argv[0]] + args.petsc)
+    from mpi4py import MPI
+
+    from fpm_petsc.io.outputs import prepare_directory
+    from fpm_petsc.simulation import Simulation
+
+    comm = MPI.COMM_WORLD
+    directory = comm.bcast(tempfile.mkdtemp(prefix="bench_step_") if comm.rank == 0 else None)
+    n_target = args.particles[0]
+    scene = scaled_scene(n_target, args.h_factor, directory)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    sim = Simulation(comm, scene, output=directory, quiet=True)
+    setup = (time.perf_counter() - wall0, time.process_time() - cpu0)
+    rss_setup = _peak_rss_bytes()
+    for _ in range(args.warmup):
+        _loop_step(sim)
+    sim.timers.reset()
+    iterations, setups = [], []
+    comm.Barrier()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    for _ in range(args.steps):
+        info = _loop_step(sim)
+        iterations.append(info.pressure_iterations)
+        setups.append(getattr(sim.stepper.solver, "setups", None))
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    stage_wall = sim.timers.totals(comm)
+    stage_cpu = sim.timers.cpu_totals(comm)
+    stage_cpu_sum = {k: comm.allreduce(sim.timers.cpu_seconds.get(k, 0.0)) for k in stage_cpu}
+    n = sim.particle_totals()
+    output = _snapshots(comm, sim, directory, args.snapshots, prepare_directory)
+    record = dict(
+        label=args.label, ranks=comm.size, n_target=n_target, particles=sum(n.values()),
+        kinds=n, spacing=spacing_for(n_target), steps=args.steps, warmup=args.warmup,
+        setup_wall_s=comm.allreduce(setup[0], op=MPI.MAX),
+        setup_cpu_s=comm.allreduce(setup[1], op=MPI.MAX),
+        step_wall_s=comm.allreduce(wall, op=MPI.MAX) / args.steps,
+        step_cpu_s=comm.allreduce(cpu, op=MPI.MAX) / args.steps,
+        step_cpu_sum_s=comm.allreduce(cpu) / args.steps,
+        stages_wall_s={k: v / args.steps for k, v in stage_wall.items()},
+        stages_cpu_s={k: v / args.steps for k, v in stage_cpu.items()},
+        stages_cpu_sum_s={k: v / args.steps for k, v in stage_cpu_sum.items()},
+        pressure_iterations=iterations, pressure_setups=setups,
+        peak_rss_bytes=comm.allreduce(_peak_rss_bytes()),
+        peak_rss_setup_bytes=comm.allreduce(rss_setup), output=output,
+        petsc=" ".join(args.petsc), time=sim.state.time)
+    if comm.rank == 0:
+        print("RECORD " + json.dumps(record), flush=True)
+        subprocess.run(["rm", "-rf", directory], check=False)
+
+
+def _snapshots(comm, sim, directory, count, prepare_directory):
+    """Seconds (wall, CPU, slowest rank) and bytes of each of `count` snapshots (collective)."""
+    from mpi4py import MPI
+
+    prepare_directory(comm, directory)
+    records = []
+    for _ in range(count):
+        comm.Barrier()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        sim.snapshots.write(sim.state)
+        comm.Barrier()
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        index = sim.snapshots.count - 1
+        path = os.path.join(directory, "snapshots", f"particles_{index:05d}.h5")
+        size = os.path.getsize(path) if comm.rank == 0 else 0
+        records.append(dict(wall_s=wall, cpu_s=comm.allreduce(cpu, op=MPI.MAX),
+                            bytes=comm.bcast(size)))
+    return records
+
+
+def _mpirun(ranks, n, args):
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1", OMP_NUM_THREADS="1",
+               OPENBLAS_NUM_THREADS="1")
+    command = ["mpirun", "-n", str(ranks), "--oversubscribe", sys.executable, __file__,
+               "--worker", "--particles", str(n), "--steps", str(args.steps),
+               "--warmup", str(args.warmup), "--snapshots", str(args.snapshots),
+               "--h-factor", str(args.h_factor), "--label", args.label]
+    if args.petsc:
+        command += ["--petsc", *args.petsc]
+    result = subprocess.run(command, stdout=subprocess.PIPE, text=True, env=env)
+    records = [json.loads(line[7:]) for line in result.stdout.splitlines()
+               if line.startswith("RECORD ")]
+    if result.returncode or not records:
+        sys.stdout.write(result.stdout)
+        raise SystemExit(f"bench_step job (N {n:g}, {ranks} ranks) failed "
+                         f"(exit {result.returncode})")
+    return records[0]
+
+
+def stage_table(record):
+    """A markdown table of one record's stages: CPU and wall seconds per step, the CPU share,
+    the CPU core-microseconds per particle per step."""
+    cpu, wall, total = record["stages_cpu_s"], record["stages_wall_s"], record["step_cpu_s"]
+    summed = record["stages_cpu_sum_s"]
+    untimed = total - sum(cpu.values())
+    lines = [f"{record['label'] or 'run'}: {record['particles']} particles on "
+             f"{record['ranks']} rank(s), {record['steps']} steps after {record['warmup']}; "
+             f"{1e6 * record['step_cpu_sum_s'] / record['particles']:.1f} CPU us per particle "
+             f"per step (all ranks), peak RSS "
+             f"{record['peak_rss_bytes'] / record['particles'] / 1024:.2f} KiB per particle; "
+             f"pressure iterations {record['pressure_iterations']}", "",
+             "| stage | CPU s/step (busiest rank) | share | wall s/step (slowest rank) "
+             "| CPU us/particle/step (all ranks) |", "| --- | --- | --- | --- | --- |"]
+    for name in sorted(cpu, key=cpu.get, reverse=True):
+        lines.append(f"| {name} | {cpu[name]:.4f} | {100 * cpu[name] / total:.1f}% | "
+                     f"{wall[name]:.4f} | {1e6 * summed[name] / record['particles']:.2f} |")
+    lines.append(f"| (untimed) | {untimed:.4f} | {100 * untimed / total:.1f}% | - | - |")
+    lines.append(f"| **step** | **{total:.4f}** | 100% | **{record['step_wall_s']:.4f}** | "
+                 f"**{1e6 * record['step_cpu_sum_s'] / record['particles']:.2f}** |")
+    return "\n".join(lines)
+
+
+def summary_table(records):
+    """One line per record: N, ranks, CPU s and us per particle per step, RSS, output."""
+    lines = ["| label | N | ranks | CPU s/step (busiest) | CPU us/particle/step (all ranks) "
+             "| wall s/step | pressure its (mean) | peak RSS KiB/particle | snapshot s (MB) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in records:
+        its = sum(r["pressure_iterations"]) / max(len(r["pressure_iterations"]), 1)
+        snap = r["output"][-1] if r["output"] else None
+        snap_text = f"{snap['wall_s']:.3f} ({snap['bytes'] / 1e6:.1f})" if snap else "-"
+        lines.append(f"| {r['label']} | {r['particles']} | {r['ranks']} | {r['step_cpu_s']:.3f} | "
+                     f"{1e6 * r['step_cpu_sum_s'] / r['particles']:.2f} | "
+                     f"{r['step_wall_s']:.3f} | {its:.1f} | "
+                     f"{r['peak_rss_bytes'] / r['particles'] / 1024:.2f} | {snap_text} |")
+    return "\n".join(lines)
+
+
+def main():
+    args = _arguments()
+    if args.worker:
+        return worker(args)
+    os.makedirs(args.output, exist_ok=True)
+    path = os.path.join(args.output, "bench_step.json")
+    records = json.load(open(path)) if os.path.exists(path) else []
+    for n in args.particles:
+        for ranks in args.ranks:
+            print(f"N {n:g} on {ranks} rank(s) ...", flush=True)
+            records.append(_mpirun(ranks, n, args))
+            print(stage_table(records[-1]) + "\n", flush=True)
+            with open(path, "w") as f:
+                json.dump(records, f, indent=1)
+    text = "\n\n".join([summary_table(records)] + [stage_table(r) for r in records]) + "\n"
+    with open(os.path.join(args.output, "bench_step.md"), "w") as f:
+        f.write(text)
+    print(summary_table(records))
+    print(f"results in {path} and bench_step.md")
+
+
+if __name__ == "__main__":
+    main()
