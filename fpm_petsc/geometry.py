@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .expressions import Expression, ExpressionError
+from .kernels import get as kernels
 from .scene import SceneError
 from .seeding import hashed_uniform, index_share
 
@@ -222,25 +223,23 @@ def closed_loops(lines, tolerance=1e-9):
     return loops
 
 
-def nearest_wall(walls, x):
+def nearest_wall(walls, x, backend="compiled"):
     """(side, distance, normal) of each point's nearest wall segment: the signed distance
     behind it (> 0 means behind the wall, outside the fluid), the distance to it and its outward
-    unit normal; -inf, inf and 0 where there are no walls."""
-    side = np.full(len(x), -np.inf)
-    nearest = np.full(len(x), np.inf)
-    normal = np.zeros_like(x)
-    for wall in walls:
-        line = np.array(wall.polyline, dtype=np.float64)
-        for a, b in zip(line[:-1], line[1:]):
-            edge = b - a
-            foot = segment_foot(x, a, b)
-            distance = np.linalg.norm(x - foot, axis=1)
-            outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
-            closer = distance < nearest - 1e-12
-            side = np.where(closer, (x - foot) @ outward, side)
-            normal[closer] = outward
-            nearest = np.minimum(nearest, distance)
-    return side, nearest, normal
+    unit normal; -inf, inf and 0 where there are no walls. Of segments at the same distance
+    (within 1e-12) the first, in the order of the walls and their polylines, counts."""
+    starts, ends = wall_segments(walls)
+    return kernels(backend).nearest_segment(np.asarray(x, dtype=np.float64).reshape(-1, 2),
+                                            starts, ends)
+
+
+def wall_segments(walls):
+    """(starts, ends) (n_segments, 2) of the segments of the walls' polylines, in order."""
+    lines = [np.array(wall.polyline, dtype=np.float64) for wall in walls]
+    if not lines:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return (np.concatenate([line[:-1] for line in lines]),
+            np.concatenate([line[1:] for line in lines]))
 
 
 def initial_particles(scene, rank=0, size=1):

@@ -29,6 +29,12 @@ cdef extern from "fpm_kernels.h":
     int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const int64_t *idx, double h, double alpha, const double *normal,
                         const int8_t *row_kind, double *coef, double *c_lap, double *c_neu) nogil
+    int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+                       const double *coef, const int64_t *local_to_global, int64_t row_offset,
+                       int32_t *out_ptr, int32_t *out_cols, double *out_vals) nogil
+    int fpm_nearest_segment(int64_t n, const double *x, int64_t n_seg, const double *a,
+                            const double *b, double *side, double *distance,
+                            double *normal) nogil
 
 
 def _check(int err):
@@ -229,3 +235,65 @@ def sor_sweep(indptr, indices, coef, rhs, double omega, p, bint checked=True):
         changed = fpm_sor_sweep(n, &ptr[0], &idx[0] if ptr[n] > 0 else NULL,
                                 &c[0] if ptr[n] > 0 else NULL, &d[0], omega, &values[0])
     return changed
+
+
+def global_csr(indptr, indices, coef, local_to_global, row_offset):
+    """(indptr, columns, values) of I - C in global numbering with int32 indices (PETSc's CSR):
+    the rows of the CSR matrix C (indptr, indices, coef) with local columns, local_to_global
+    the global index of each local column, row_offset the global index of the first row; each
+    row's entries -C and its diagonal 1 (not among them), in increasing columns."""
+    ptr, idx = _csr(indptr, indices, len(indptr) - 1, len(local_to_global))
+    cdef int64_t n = ptr.shape[0] - 1
+    values_in = np.ascontiguousarray(coef, dtype=np.float64)
+    l2g = np.ascontiguousarray(local_to_global, dtype=np.int64)
+    if values_in.shape[0] != idx.shape[0]:
+        raise ValueError("global_csr: one coefficient per column index")
+    if l2g.shape[0] and (l2g.min() < 0 or l2g.max() >= 2 ** 31 - 1 or
+                         row_offset + n >= 2 ** 31 - 1):
+        raise ValueError("global_csr: global indices beyond 32 bits")
+    out_ptr = np.zeros(n + 1, dtype=np.int32)
+    out_cols = np.empty(idx.shape[0] + n, dtype=np.int32)
+    out_vals = np.empty(idx.shape[0] + n, dtype=np.float64)
+    if n == 0:
+        return out_ptr, out_cols, out_vals
+    cdef int64_t[::1] p = ptr
+    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef double[::1] c = values_in if idx.shape[0] else np.zeros(1)
+    cdef int64_t[::1] g = l2g if l2g.shape[0] else np.zeros(1, np.int64)
+    cdef int32_t[::1] op = out_ptr
+    cdef int32_t[::1] oc = out_cols
+    cdef double[::1] ov = out_vals
+    cdef int64_t offset = row_offset
+    with nogil:
+        fpm_global_csr(n, &p[0], &j[0], &c[0], &g[0], offset, &op[0], &oc[0], &ov[0])
+    return out_ptr, out_cols, out_vals
+
+
+def nearest_segment(points, starts, ends):
+    """(side, distance, normal) of each point's nearest segment starts[s] -> ends[s] (2D): the
+    signed distance behind it (> 0 behind, on its right), the distance, its outward unit normal
+    (the edge turned clockwise); a later segment replaces an earlier one only where it is
+    closer by more than 1e-12; -inf, inf and 0 without segments."""
+    cdef double[:, ::1] x = _points(points)
+    a_arr = np.ascontiguousarray(starts, dtype=np.float64).reshape(-1, 2)
+    b_arr = np.ascontiguousarray(ends, dtype=np.float64).reshape(-1, 2)
+    if x.shape[1] != 2 or a_arr.shape[0] != b_arr.shape[0]:
+        raise ValueError("nearest_segment: 2D points and as many segment starts as ends")
+    cdef int64_t n = x.shape[0]
+    side = np.empty(n, dtype=np.float64)
+    distance = np.empty(n, dtype=np.float64)
+    normal = np.empty((n, 2), dtype=np.float64)
+    if n == 0:
+        return side, distance, normal
+    cdef double[:, ::1] a = a_arr if a_arr.shape[0] else np.zeros((1, 2))
+    cdef double[:, ::1] b = b_arr if b_arr.shape[0] else np.zeros((1, 2))
+    cdef double[::1] sd = side
+    cdef double[::1] ds = distance
+    cdef double[:, ::1] nr = normal
+    cdef int64_t n_seg = a_arr.shape[0]
+    cdef int err
+    with nogil:
+        err = fpm_nearest_segment(n, &x[0, 0], n_seg, &a[0, 0], &b[0, 0], &sd[0], &ds[0],
+                                  &nr[0, 0])
+    _check(err)
+    return side, distance, normal

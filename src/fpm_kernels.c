@@ -514,3 +514,160 @@ double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, con
     }
     return changed;
 }
+
+/* ------------------------------------------------- the pressure matrix's rows */
+
+int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int64_t *idx, const double *coef,
+                   const int64_t *local_to_global, int64_t row_offset, int32_t *out_ptr,
+                   int32_t *out_cols, double *out_vals) {
+    out_ptr[0] = 0;
+    for (int64_t i = 0; i < n_rows; ++i) {
+        const int64_t first = ptr[i] + i; /* each earlier row has one more entry: its diagonal */
+        int64_t end = first;
+        out_cols[end] = (int32_t)(row_offset + i);
+        out_vals[end++] = 1.0;
+        for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k, ++end) { /* insertion by column */
+            const int32_t col = (int32_t)local_to_global[idx[k]];
+            int64_t at = end;
+            while (at > first && out_cols[at - 1] > col) {
+                out_cols[at] = out_cols[at - 1];
+                out_vals[at] = out_vals[at - 1];
+                --at;
+            }
+            out_cols[at] = col;
+            out_vals[at] = -coef[k];
+        }
+        out_ptr[i + 1] = (int32_t)end;
+    }
+    return FPM_OK;
+}
+
+/* ------------------------------------------------------- the nearest segment */
+
+/* Distance from p to segment s, with the foot's offset p - foot in *dx, *dy (the arithmetic of
+ * geometry.segment_foot and the NumPy twin). */
+static double segment_distance(const double *p, const double *a, const double *b, double *dx,
+                               double *dy) {
+    const double ex = b[0] - a[0], ey = b[1] - a[1];
+    double t = ((p[0] - a[0]) * ex + (p[1] - a[1]) * ey) / (ex * ex + ey * ey);
+    t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+    *dx = p[0] - (a[0] + t * ex);
+    *dy = p[1] - (a[1] + t * ey);
+    return sqrt(*dx * *dx + *dy * *dy);
+}
+
+typedef struct {
+    double lo[2], cell[2];
+    int64_t side;      /* cells per axis */
+    int64_t *start;    /* start[c] .. start[c+1]: the candidates of cell c in `segment` */
+    int64_t *segment;  /* in increasing order within each cell */
+} SegmentGrid;
+
+/* The grid over the points and segments: cell c lists every segment whose distance from the
+ * cell's centre is within 4 half-diagonals of the nearest one's, a superset of the segments
+ * that can be nearest (or tie within 2 half-diagonals) to any point of the cell. */
+static int segment_grid_build(SegmentGrid *g, int64_t n, const double *x, int64_t n_seg,
+                              const double *a, const double *b) {
+    double lo[2] = {a[0], a[1]}, hi[2] = {a[0], a[1]};
+    for (int64_t s = 0; s < n_seg; ++s)
+        for (int k = 0; k < 2; ++k) {
+            lo[k] = fmin(lo[k], fmin(a[2 * s + k], b[2 * s + k]));
+            hi[k] = fmax(hi[k], fmax(a[2 * s + k], b[2 * s + k]));
+        }
+    for (int64_t i = 0; i < n; ++i)
+        for (int k = 0; k < 2; ++k) {
+            if (x[2 * i + k] < lo[k]) lo[k] = x[2 * i + k];
+            if (x[2 * i + k] > hi[k]) hi[k] = x[2 * i + k];
+        }
+    g->side = (int64_t)ceil(2.0 * sqrt((double)n_seg));
+    if (g->side > 64) g->side = 64;
+    for (int k = 0; k < 2; ++k) {
+        g->lo[k] = lo[k];
+        g->cell[k] = (hi[k] > lo[k] ? hi[k] - lo[k] : 1.0) / (double)g->side;
+    }
+    const int64_t ncells = g->side * g->side;
+    double *d = malloc((size_t)n_seg * sizeof(double));
+    g->start = malloc((size_t)(ncells + 1) * sizeof(int64_t));
+    int64_t cap = ncells + n_seg;
+    g->segment = malloc((size_t)cap * sizeof(int64_t));
+    if (!d || !g->start || !g->segment) {
+        free(d); free(g->start); free(g->segment);
+        return FPM_ERR_NOMEM;
+    }
+    const double reach = 4.0 * 0.5 * sqrt(g->cell[0] * g->cell[0] + g->cell[1] * g->cell[1]);
+    int64_t used = 0;
+    for (int64_t c = 0; c < ncells; ++c) {
+        const double centre[2] = {g->lo[0] + ((double)(c % g->side) + 0.5) * g->cell[0],
+                                  g->lo[1] + ((double)(c / g->side) + 0.5) * g->cell[1]};
+        double nearest = INFINITY, dx, dy;
+        for (int64_t s = 0; s < n_seg; ++s) {
+            d[s] = segment_distance(centre, a + 2 * s, b + 2 * s, &dx, &dy);
+            if (d[s] < nearest) nearest = d[s];
+        }
+        g->start[c] = used;
+        for (int64_t s = 0; s < n_seg; ++s) {
+            if (d[s] > nearest + reach) continue;
+            if (used == cap) {
+                cap *= 2;
+                int64_t *grown = realloc(g->segment, (size_t)cap * sizeof(int64_t));
+                if (!grown) { free(d); free(g->start); free(g->segment); return FPM_ERR_NOMEM; }
+                g->segment = grown;
+            }
+            g->segment[used++] = s;
+        }
+    }
+    g->start[ncells] = used;
+    free(d);
+    return FPM_OK;
+}
+
+static int64_t segment_cell(const SegmentGrid *g, const double *p) {
+    int64_t c[2];
+    for (int k = 0; k < 2; ++k) {
+        c[k] = (int64_t)floor((p[k] - g->lo[k]) / g->cell[k]);
+        c[k] = c[k] < 0 ? 0 : (c[k] >= g->side ? g->side - 1 : c[k]);
+    }
+    return c[1] * g->side + c[0];
+}
+
+int fpm_nearest_segment(int64_t n, const double *x, int64_t n_seg, const double *a,
+                        const double *b, double *side, double *distance, double *normal) {
+    for (int64_t i = 0; i < n; ++i) {
+        side[i] = -INFINITY;
+        distance[i] = INFINITY;
+        normal[2 * i] = normal[2 * i + 1] = 0.0;
+    }
+    if (n == 0 || n_seg == 0) return FPM_OK;
+    double *outward = malloc((size_t)(2 * n_seg) * sizeof(double));
+    if (!outward) return FPM_ERR_NOMEM;
+    for (int64_t s = 0; s < n_seg; ++s) {
+        const double ex = b[2 * s] - a[2 * s], ey = b[2 * s + 1] - a[2 * s + 1];
+        const double length = sqrt(ex * ex + ey * ey);
+        outward[2 * s] = ey / length;
+        outward[2 * s + 1] = -ex / length;
+    }
+    SegmentGrid g;
+    int err = segment_grid_build(&g, n, x, n_seg, a, b);
+    if (err != FPM_OK) { free(outward); return err; }
+    for (int64_t i = 0; i < n; ++i) {
+        const double *p = x + 2 * i;
+        const int64_t c = segment_cell(&g, p);
+        double nearest = INFINITY;
+        for (int64_t k = g.start[c]; k < g.start[c + 1]; ++k) {
+            const int64_t s = g.segment[k];
+            double dx, dy;
+            const double d = segment_distance(p, a + 2 * s, b + 2 * s, &dx, &dy);
+            if (d < nearest - 1e-12) { /* a switch only to a segment closer by more than this */
+                side[i] = dx * outward[2 * s] + dy * outward[2 * s + 1];
+                normal[2 * i] = outward[2 * s];
+                normal[2 * i + 1] = outward[2 * s + 1];
+            }
+            if (d < nearest) nearest = d;
+        }
+        distance[i] = nearest;
+    }
+    free(g.start);
+    free(g.segment);
+    free(outward);
+    return FPM_OK;
+}

@@ -65,7 +65,24 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
 double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, const double *coef,
                      const double *rhs, double omega, double *p);
 
-#endif
+
+/* The rows of the pressure matrix I - C in global numbering (PETSc's CSR, 32-bit indices): row i
+ * holds -coef[k] at global column local_to_global[idx[k]] for its entries k in ptr[i]..ptr[i+1]
+ * and 1 at its diagonal, global column row_offset + i (none of the entries), in increasing
+ * columns (what MatCreateSeqAIJWithArrays needs, and MatSetValues inserts fastest). out_ptr has
+ * n_rows + 1 entries, out_cols and out_vals ptr[n_rows] + n_rows. */
+int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int64_t *idx, const double *coef,
+                   const int64_t *local_to_global, int64_t row_offset, int32_t *out_ptr,
+                   int32_t *out_cols, double *out_vals);
+
+/* The nearest of n_seg segments a[s] -> b[s] (2D) to each of the n points x: distance[i] the
+ * smallest distance, and of the nearest segment in the order of the segments (a later one
+ * replaces an earlier one only where it is closer by more than 1e-12) side[i] = (x_i - foot) .
+ * outward (> 0 behind it) and normal[i] = outward, its unit normal (the edge turned clockwise);
+ * -inf, inf and 0 where there are no segments. A uniform grid over the points and segments
+ * lists per cell the segments that can be nearest within it. */
+int fpm_nearest_segment(int64_t n, const double *x, int64_t n_seg, const double *a,
+                        const double *b, double *side, double *distance, double *normal);
 
 /* The empty-circle free-surface test (2D): row r (particle rows[r]) is on the free surface
  * (flag[r] = 1) when a circle of the given radius with x_i on its rim contains no particle
@@ -77,3 +94,5 @@ double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, con
 int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const int64_t *ptr,
                      const int64_t *idx, const int8_t *role, const double *normal,
                      double radius, double wall_margin, int8_t *flag);
+
+#endif

@@ -91,3 +91,64 @@ def test_compiled_gauss_seidel_sweep_matches_reference():
     assert np.array_equal(a[300:], p[300:])  # the ghosts are read, never written
     with pytest.raises(ValueError, match="column index"):
         compiled.sor_sweep(ptr, idx, coef, rhs, 1.5, a[:301])
+
+
+def _polygon_segments(sides, radius=1.0):
+    angle = 2 * np.pi * np.arange(sides + 1) / sides
+    line = radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return line[:-1], line[1:]
+
+
+@pytest.mark.parametrize("sides", [3, 40, 400])
+def test_compiled_nearest_segment_matches_reference(sides):
+    starts, ends = _polygon_segments(sides)
+    starts = np.concatenate([starts, [[0.0, -2.0], [0.0, 0.0]]])  # a wall through the middle
+    ends = np.concatenate([ends, [[0.0, 0.0], [0.0, -2.0]]])  # and the same one reversed
+    rng = np.random.default_rng(sides)
+    x = rng.uniform(-3.0, 3.0, size=(4000, 2))
+    x[:50] = rng.uniform(-0.01, 0.01, size=(50, 2))  # near the reversed pair: the first counts
+    c = compiled.nearest_segment(x, starts, ends)
+    r = reference.nearest_segment(x, starts, ends)
+    np.testing.assert_allclose(c[1], r[1], rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(c[0], r[0], rtol=1e-12, atol=1e-13)
+    # the same segment chosen everywhere (neighbouring sides' normals differ by > 1e-2)
+    np.testing.assert_allclose(c[2], r[2], rtol=0, atol=1e-15)
+    brute = np.min([reference.nearest_segment(x, [a], [b])[1] for a, b in zip(starts, ends)],
+                   axis=0)
+    np.testing.assert_allclose(c[1], brute, rtol=1e-13)
+
+
+def test_nearest_segment_ties_and_no_segments():
+    # The dam break's tank: points on the bisector of the corner at the origin are as far from
+    # the side wall (segment 0) as from the floor (segment 1); the side wall counts.
+    line = np.array([[0.0, 0.4], [0.0, 0.0], [0.6, 0.0], [0.6, 0.4]])
+    x = np.array([[0.1, 0.1], [0.25, 0.25], [0.5, 0.1], [-0.1, -0.1], [0.3, 0.05]])
+    for kernels in (compiled, reference):
+        side, distance, normal = kernels.nearest_segment(x, line[:-1], line[1:])
+        assert normal.tolist() == [[-1, 0], [-1, 0], [0, -1], [-1, 0], [0, -1]]
+        np.testing.assert_allclose(distance, [0.1, 0.25, 0.1, np.sqrt(0.02), 0.05])
+        np.testing.assert_allclose(side, [-0.1, -0.25, -0.1, 0.1, -0.05])
+        side, distance, normal = kernels.nearest_segment(x, np.zeros((0, 2)), np.zeros((0, 2)))
+        assert np.all(side == -np.inf) and np.all(distance == np.inf) and not normal.any()
+
+
+def test_compiled_global_csr_matches_reference():
+    import scipy.sparse as sp
+
+    x = _cloud(2)
+    ptr, idx = compiled.neighbours(x, 450, 0.12)  # 450 rows, 150 ghost columns
+    coef = np.random.default_rng(8).normal(size=len(idx))
+    local_to_global = np.concatenate([1000 + np.arange(450),
+                                      np.random.default_rng(9).permutation(900)[:150]])
+    c = compiled.global_csr(ptr, idx, coef, local_to_global, 1000)
+    r = reference.global_csr(ptr, idx, coef, local_to_global, 1000)
+    for got, want in zip(c, r):
+        assert got.dtype == want.dtype and np.array_equal(got, want)
+    matrix = sp.csr_matrix((c[2], c[1], c[0]), shape=(450, 2000)).toarray()
+    coupling = sp.csr_matrix((coef, idx, ptr), shape=(450, 600)).toarray()
+    expected = np.zeros((450, 2000))
+    expected[:, local_to_global] -= coupling
+    expected[np.arange(450), 1000 + np.arange(450)] += 1.0
+    assert np.array_equal(matrix, expected)
+    assert np.all(np.diff(c[0]) == np.diff(ptr) + 1)
+    assert all(np.all(np.diff(c[1][c[0][i]:c[0][i + 1]]) > 0) for i in range(450))  # sorted

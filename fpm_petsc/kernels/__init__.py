@@ -2,7 +2,8 @@
 
 `compiled` and `reference` offer the same functions with the same signatures:
 neighbours, neighbours_of, wls_derivatives, operator_pattern, wls_poisson, free_surface,
-sor_sweep. `get(backend)` picks one.
+sor_sweep, global_csr (the pressure matrix's rows), nearest_segment (the walls' push-back,
+inflow, outflow and management). `get(backend)` picks one.
 """
 from . import reference
 

@@ -172,3 +172,38 @@ def sor_sweep(indptr, indices, coef, rhs, omega, p, checked=True):
         p[i] += step
         changed += abs(step)
     return changed
+
+
+def global_csr(indptr, indices, coef, local_to_global, row_offset):
+    """(indptr, columns, values) of I - C in global numbering, int32 indices: each row's
+    entries -C and its diagonal 1, in increasing columns."""
+    indptr = np.asarray(indptr, dtype=np.int64)
+    n = len(indptr) - 1
+    rows = np.concatenate([np.repeat(np.arange(n), np.diff(indptr)), np.arange(n)])
+    cols = np.concatenate([np.asarray(local_to_global, dtype=np.int64)[np.asarray(indices)],
+                           row_offset + np.arange(n)])
+    vals = np.concatenate([-np.asarray(coef, dtype=np.float64), np.ones(n)])
+    order = np.lexsort((cols, rows))
+    return (indptr + np.arange(n + 1)).astype(np.int32), cols[order].astype(np.int32), \
+        vals[order]
+
+
+def nearest_segment(points, starts, ends):
+    """(side, distance, normal) of each point's nearest segment, a loop over the segments in
+    order (a later one replaces an earlier one only where it is closer by more than 1e-12)."""
+    x = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    side = np.full(len(x), -np.inf)
+    nearest = np.full(len(x), np.inf)
+    normal = np.zeros_like(x)
+    for a, b in zip(np.asarray(starts, dtype=np.float64).reshape(-1, 2),
+                    np.asarray(ends, dtype=np.float64).reshape(-1, 2)):
+        edge = b - a
+        t = np.clip(((x - a) @ edge) / (edge @ edge), 0.0, 1.0)
+        offset = x - (a + t[:, None] * edge)
+        distance = np.linalg.norm(offset, axis=1)
+        outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
+        closer = distance < nearest - 1e-12
+        side = np.where(closer, offset @ outward, side)
+        normal[closer] = outward
+        nearest = np.minimum(nearest, distance)
+    return side, nearest, normal

@@ -4,6 +4,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from ..kernels import get as kernels
 from ..parallel import Halo, global_sum
 
 
@@ -37,21 +38,14 @@ class PoissonSystem:
         r = self.rhs - self.apply(p_owned)
         return float(np.sqrt(global_sum(self.halo.comm, r @ r))) / self.rhs_norm()
 
-    def global_csr(self):
+    def global_csr(self, backend="compiled"):
         """(indptr, global column indices, values) of I - C for this rank's rows, each row's
-        diagonal last: the rows of the distributed PETSc matrix."""
+        diagonal last, int32 indices: the rows of the distributed PETSc matrix."""
         c = self.coupling
-        n = self.n_owned
         local_to_global = np.concatenate(
-            [self.halo.offset + np.arange(n, dtype=np.int64), self.halo.ghost_global])
-        rows = np.repeat(np.arange(n), np.diff(c.indptr))
-        entry = np.arange(c.nnz) + rows
-        diag = c.indptr[1:] + np.arange(n)
-        cols = np.empty(c.nnz + n, dtype=np.int64)
-        vals = np.empty(c.nnz + n)
-        cols[entry], vals[entry] = local_to_global[c.indices], -c.data
-        cols[diag], vals[diag] = self.halo.offset + np.arange(n), 1.0
-        return c.indptr + np.arange(n + 1), cols, vals
+            [self.halo.offset + np.arange(self.n_owned, dtype=np.int64), self.halo.ghost_global])
+        return kernels(backend).global_csr(c.indptr, c.indices, c.data, local_to_global,
+                                           self.halo.offset)
 
 
 @dataclass(frozen=True)
