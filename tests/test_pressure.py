@@ -7,6 +7,7 @@ from petsc4py import PETSc
 from fpm_petsc.manufactured import RCB, poisson_case
 from fpm_petsc.parallel import global_max, global_sum
 from fpm_petsc.pressure import make_solver
+from fpm_petsc.pressure.krylov import REUSE_MARGIN
 
 from compare import assert_same_per_id
 
@@ -125,7 +126,7 @@ def test_krylov_takes_its_method_from_the_options_database(comm):
         case = poisson_case(comm, "square", 21)
         solver = make_solver("krylov", comm, rtol=1e-10)
         p, info = solver.solve(case.system, np.zeros(case.system.n_owned))
-        assert solver.ksp.getType() == "bcgs" and solver.ksp.getPC().getType() == "hypre"
+        assert solver.ksp.getType() == "bcgs" and solver.pc.getType() == "hypre"
         assert info.converged and info.residual <= 1e-10
     finally:
         options.delValue("fpm_pressure_ksp_type")
@@ -150,3 +151,79 @@ def test_solvers_work_with_a_rank_that_owns_nothing(comm):
         q, _ = _solve(balanced, solver, rtol=1e-12)
         assert info.converged
         assert case.errors(p)[0] == pytest.approx(balanced.errors(q)[0], rel=1e-6)
+
+
+def _other_cut(comm, shape, n_side):
+    """An RCB of the cloud that cuts across the other axis than the usual one: particles change
+    ranks and rows between the two."""
+    import dataclasses
+
+    from fpm_petsc.manufactured import distributed_cloud
+
+    cloud, rcb = distributed_cloud(comm, shape, n_side)
+    turned = RCB.build(comm, cloud.x[:, ::-1])
+    return dataclasses.replace(turned, axis=1 - turned.axis)
+
+
+def test_kept_preconditioner_follows_the_particles(comm):
+    # The next step's system: the particles moved a little (another jitter) and, on several
+    # ranks, to other ranks and rows; the kept preconditioner finds their rows by id.
+    first = poisson_case(comm, "disk", 41, jitter=0.25)
+    moved = poisson_case(comm, "disk", 41, jitter=0.23, decomposition=_other_cut(comm, "disk", 41))
+    solver = make_solver("krylov", comm, rtol=1e-11)
+    solver.solve(first.system, np.zeros(first.system.n_owned))
+    p, info = solver.solve(moved.system, np.zeros(moved.system.n_owned))
+    p_fresh, fresh = _solve(moved, "krylov")
+    assert solver.setups == 1 and info.converged and info.residual <= 1e-11
+    assert info.iterations <= fresh.iterations + 1  # as good as a new one
+    scale = global_max(comm, np.abs(p_fresh))
+    assert global_max(comm, np.abs(p - p_fresh), empty=0.0) <= 1e-8 * scale
+
+
+def test_a_new_preconditioner_once_the_iterations_grow(comm):
+    # Another random cloud (other jitters, some other ids): the kept preconditioner still
+    # converges to the same pressure, but with more than REUSE_MARGIN more iterations; the
+    # next solve (of another size) sets up a new one.
+    first = poisson_case(comm, "disk", 41, seed=1)
+    other = poisson_case(comm, "disk", 41, seed=2)
+    solver = make_solver("krylov", comm, rtol=1e-11)
+    _, info_first = solver.solve(first.system, np.zeros(first.system.n_owned))
+    p, info = solver.solve(other.system, np.zeros(other.system.n_owned))
+    p_fresh, fresh = _solve(other, "krylov")
+    assert solver.setups == 1 and info.converged
+    assert info.iterations > info_first.iterations + REUSE_MARGIN
+    assert global_max(comm, np.abs(p - p_fresh), empty=0.0) <= 1e-8 * global_max(comm, np.abs(p))
+    smaller = poisson_case(comm, "disk", 35)  # fewer particles: a set-up of another size
+    _, again = solver.solve(smaller.system, np.zeros(smaller.system.n_owned))
+    _, fresh_smaller = _solve(smaller, "krylov")
+    assert solver.setups == 2 and again.iterations == fresh_smaller.iterations
+
+
+def test_a_solve_the_kept_preconditioner_fails_is_done_again(comm):
+    first = poisson_case(comm, "disk", 41, seed=1)
+    other = poisson_case(comm, "disk", 41, seed=2)
+    _, fresh = _solve(other, "krylov")
+    limit = fresh.iterations + 3  # less than the kept preconditioner needs (previous test)
+    solver = make_solver("krylov", comm, rtol=1e-11, max_iterations=limit)
+    solver.solve(first.system, np.zeros(first.system.n_owned))
+    p, info = solver.solve(other.system, np.zeros(other.system.n_owned))
+    assert info.converged and info.residual <= 1e-11 and solver.setups == 2
+    assert info.iterations == limit + fresh.iterations
+
+
+def test_without_reuse_every_solve_sets_up_its_preconditioner(comm):
+    options = PETSc.Options()
+    options["fpm_pressure_reuse_preconditioner"] = "false"
+    try:
+        first = poisson_case(comm, "disk", 25, jitter=0.25)
+        moved = poisson_case(comm, "disk", 25, jitter=0.23)
+        solver = make_solver("krylov", comm, rtol=1e-11)
+        for case in (first, moved):
+            p, info = solver.solve(case.system, np.zeros(case.system.n_owned))
+        p_fresh, _ = _solve(moved, "krylov")
+        assert solver.kept is None and solver.ksp.getPC().getType() == "hypre"
+        assert solver.setups == 2 and info.converged
+        assert global_max(comm, np.abs(p - p_fresh), empty=0.0) <= \
+            1e-8 * global_max(comm, np.abs(p))
+    finally:
+        options.delValue("fpm_pressure_reuse_preconditioner")

@@ -194,5 +194,35 @@ def migrate(comm, destination, arrays):
     return out
 
 
+def previous_rows(comm, ids_then, offset_then, ids_now):
+    """For each permanent id in ids_now (this rank's particles now), its global row in an
+    earlier numbering, where rank r held ids_then in rows offset_then + 0, 1, ...; -1 for an id
+    it did not hold (collective). The ids meet at the rank id % size, so no rank sees more than
+    its share."""
+    ids_then = np.asarray(ids_then, dtype=np.int64)
+    ids_now = np.asarray(ids_now, dtype=np.int64)
+    if comm.size == 1:
+        return _look_up(ids_then, offset_then + np.arange(len(ids_then)), ids_now)
+    book = migrate(comm, ids_then % comm.size,
+                   {"id": ids_then, "row": offset_then + np.arange(len(ids_then))})
+    asked = migrate(comm, ids_now % comm.size,
+                    {"id": ids_now, "rank": np.full(len(ids_now), comm.rank, np.int64),
+                     "index": np.arange(len(ids_now), dtype=np.int64)})
+    answer = migrate(comm, asked["rank"], {"index": asked["index"],
+                                           "row": _look_up(book["id"], book["row"], asked["id"])})
+    rows = np.empty(len(ids_now), dtype=np.int64)
+    rows[answer["index"]] = answer["row"]
+    return rows
+
+
+def _look_up(keys, values, wanted):
+    """values[k] where keys[k] == wanted, -1 where no key is (local)."""
+    if not len(keys):
+        return np.full(len(wanted), -1, dtype=np.int64)
+    order = np.argsort(keys, kind="stable")
+    where = np.minimum(np.searchsorted(keys[order], wanted), len(keys) - 1)
+    return np.where(keys[order][where] == wanted, values[order][where], -1).astype(np.int64)
+
+
 def _displacements(counts):
     return np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)

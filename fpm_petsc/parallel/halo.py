@@ -20,13 +20,14 @@ class Halo:
 
     ghost_x, ghost_ids, ghost_rank, ghost_index (position at the owner) and ghost_global
     (the owner's global numbering) list the ghosts ordered by (rank, index). Owned particles
-    are numbered globally offset + 0 .. n_owned - 1.
+    are numbered globally offset + 0 .. n_owned - 1; owned_ids are their permanent ids.
     """
 
     def __init__(self, comm, n_owned, offset, n_global, ghost_x, ghost_ids, ghost_rank,
-                 ghost_index):
+                 ghost_index, owned_ids=None):
         self.comm = comm
         self.n_owned = int(n_owned)
+        self.owned_ids = owned_ids
         self.offset = int(offset)
         self.n_global = int(n_global)
         self.ghost_x = ghost_x
@@ -61,7 +62,8 @@ class Halo:
                                + [np.zeros(0, np.int64)])
         ptr, _ = kernels(backend).neighbours_of(x, gx, h)
         keep = np.flatnonzero(np.diff(ptr) > 0)
-        return cls(comm, len(x), offset, n_global, gx[keep], gid[keep], grank[keep], gidx[keep])
+        return cls(comm, len(x), offset, n_global, gx[keep], gid[keep], grank[keep], gidx[keep],
+                   owned_ids=ids)
 
     @property
     def n_ghost(self):

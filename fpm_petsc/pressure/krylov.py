@@ -6,11 +6,23 @@ tolerance bounds the true residual: ||d - (I - C) p||_2 <= rtol ||d||_2. Any KSP
 chosen through the options database under the prefix `fpm_pressure_`
 (e.g. -fpm_pressure_ksp_type bcgs); the command line wins over the scene, the scene over these
 defaults.
+
+The preconditioner is kept across steps (KeptPreconditioner): set up on one step's matrix, it
+preconditions the following steps' matrices, whose rows it finds by the particles' permanent
+ids (particles migrate between ranks, management adds and removes some), until a solve takes
+more than `reuse_margin` (REUSE_MARGIN) iterations beyond the fewest since the set-up, or fails;
+then it is set up again. The particles move a fraction of h a step, so the matrix changes
+slowly: on the dam break at 4e4 particles (one rank, management off) a BoomerAMG set-up took
+0.23 s, a solve 0.3 s in 7-8 iterations; the one of the first step still gave 8 iterations 11
+steps later, 10 after 14 steps, 13 after 36 (docs/benchmark.md, "Step cost").
+-fpm_pressure_reuse_preconditioner false sets it up for every solve.
 """
+import weakref
+
 import numpy as np
 from petsc4py import PETSc
 
-from ..parallel import global_any
+from ..parallel import global_all, global_any, previous_rows
 from .system import SolveInfo
 
 PREFIX = "fpm_pressure_"
@@ -24,6 +36,7 @@ DEFAULT_OPTIONS = {
     "pc_hypre_boomeramg_P_max": "4",
     "pc_hypre_boomeramg_strong_threshold": "0.5",
 }
+REUSE_MARGIN = 2  # iterations beyond the fewest since the set-up that call for a new one
 
 
 def set_default_options(options, prefix=PREFIX):
@@ -51,48 +64,184 @@ class KrylovSolver:
         self.ksp.setTolerances(rtol=self.rtol, atol=0.0, max_it=int(max_iterations))
         self.ksp.setInitialGuessNonzero(True)
         self.ksp.setFromOptions()
-        self._matrix = None
+        db = PETSc.Options(prefix)
+        self.kept = None
+        if db.getBool("reuse_preconditioner", True):
+            self.kept = KeptPreconditioner(comm, prefix, db.getInt("reuse_margin", REUSE_MARGIN))
+            self.kept.attach(self.ksp)
+            # PETSc destroys a KSP left to it at PetscFinalize, after Python has shut down: a
+            # python PC must have gone by then (it segfaulted at exit otherwise).
+            weakref.finalize(self, _drop_python_pc, self.ksp)
+        self._matrices = 0
+        self._matrix = self._csr = None
         self._prepared_for = None
 
+    @property
+    def pc(self):
+        """The PC that does the work: the kept one's, or the KSP's own."""
+        return self.kept.inner if self.kept else self.ksp.getPC()
+
+    @property
+    def setups(self):
+        """How many preconditioner set-ups there were so far."""
+        return self.kept.setups if self.kept else self._matrices
+
     def prepare(self, system):
-        """Assemble I - C as a distributed matrix and hand it to the KSP (collective)."""
-        indptr, cols, vals = system.global_csr()
+        """Assemble I - C as a distributed matrix and hand it to the KSP, the preconditioner
+        set up again where due (collective). The compiled kernel writes PETSc's CSR with sorted
+        columns: on one rank PETSc takes those arrays as they are (MatCreateSeqAIJWithArrays),
+        on several it copies them (measured at 1.6e5 particles, one rank: 0.36 s with the
+        rows' columns unsorted through MatSetValues, 0.01 s now)."""
+        csr = system.global_csr()
         n, n_global = system.n_owned, system.halo.n_global
+        if self._matrix is not None and global_any(
+                self.comm, self._matrix.getSizes() != ((n, n_global), (n, n_global))):
+            self.ksp.reset()  # particles migrated: a KSP keeps its first layout otherwise
+        matrix = PETSc.Mat().createAIJWithArrays(size=((n, n_global), (n, n_global)), csr=csr,
+                                                 comm=self.comm)
+        matrix.assemble()
+        self._matrices += 1
+        if self.kept:
+            self.kept.follow(system, matrix, csr)
+        self.ksp.setOperators(matrix)
         if self._matrix is not None:
-            moved = self._matrix.getSizes() != ((n, n_global), (n, n_global))
-            if global_any(self.comm, moved):
-                self.ksp.reset()  # particles migrated: a KSP keeps its first layout otherwise
             self._matrix.destroy()
-        self._matrix = PETSc.Mat().createAIJ(
-            size=((n, n_global), (n, n_global)),
-            csr=(indptr.astype(PETSc.IntType), cols.astype(PETSc.IntType), vals),
-            comm=self.comm)
-        self._matrix.assemble()
-        self.ksp.setOperators(self._matrix)
+        self._matrix, self._csr = matrix, csr  # PETSc may use the arrays themselves
         self._prepared_for = system
 
     def solve(self, system, p0):
-        """(p, SolveInfo) for (I - C) p = d from the initial pressure p0 (collective)."""
+        """(p, SolveInfo) for (I - C) p = d from the initial pressure p0 (collective). A solve
+        that fails with a kept preconditioner is done again with a new one."""
         if self._prepared_for is not system:
             self.prepare(system)
         b = self._matrix.createVecLeft()
         x = self._matrix.createVecRight()
         b.setArray(system.rhs)
-        x.setArray(np.asarray(p0, dtype=np.float64))
+        p0 = np.asarray(p0, dtype=np.float64)
+        x.setArray(p0)
         self.ksp.solve(b, x)
+        iterations, reason = int(self.ksp.getIterationNumber()), self.ksp.getConvergedReason()
+        if self.kept and reason <= 0 and not self.kept.fresh:
+            self.kept.set_up(system, self._matrix, self._csr)
+            x.setArray(p0)
+            self.ksp.solve(b, x)
+            reason = self.ksp.getConvergedReason()
+            iterations += int(self.ksp.getIterationNumber())
+        if self.kept:
+            self.kept.solved(int(self.ksp.getIterationNumber()))
         p = x.getArray().copy()
-        reason = self.ksp.getConvergedReason()
         for vec in (b, x):
             vec.destroy()
-        return p, SolveInfo(solver=self.name, iterations=int(self.ksp.getIterationNumber()),
+        return p, SolveInfo(solver=self.name, iterations=iterations,
                             residual=system.relative_residual(p), converged=reason > 0,
                             reason=_reason_name(reason))
 
     def destroy(self):
-        """Free the KSP and the last matrix (collective)."""
+        """Free the KSP, the kept preconditioner and the last matrix (collective)."""
         if self._matrix is not None:
             self._matrix.destroy()
+        if self.kept:
+            self.kept.release()
         self.ksp.destroy()
+
+
+class KeptPreconditioner:
+    """The pressure KSP's preconditioner kept across steps (a PETSc "python" PC): an inner PC
+    of the options' type set up on the matrix of an earlier step, applied to a later step's
+    vectors through the map from that step's particles (by permanent id) to the set-up's rows.
+    A particle new since has no row there: the identity preconditions it (its row of I - C
+    has 1 on the diagonal); the rows of particles gone since get 0."""
+
+    def __init__(self, comm, prefix, margin):
+        self.comm = comm
+        self.margin = int(margin)
+        self.inner = PETSc.PC().create(comm=comm)
+        self.inner.setOptionsPrefix(prefix)
+        self.inner.setFromOptions()
+        self.setups = 0
+        self.fresh = False  # set up for the system being solved
+        self._due = True
+        self._ids = self._offset = None  # the set-up's particles (this rank's) and first row
+        self._csr = None  # the arrays of the set-up's matrix
+        self._fewest = None  # iterations of the solves since the set-up
+        self._map = None  # (scatter, vector then, vector then), or None: the same numbering
+
+    def attach(self, ksp):
+        """Make this the PC of `ksp` (local)."""
+        pc = ksp.getPC()
+        pc.setType(PETSc.PC.Type.PYTHON)
+        pc.setPythonContext(self)
+
+    def follow(self, system, matrix, csr):
+        """Get ready for `system` (its PETSc matrix `matrix` on the arrays `csr`): set up again
+        where due, else map its rows to the set-up's (collective)."""
+        if self._due:
+            self.set_up(system, matrix, csr)
+            return
+        self.fresh = False
+        self._free_map()
+        ids, offset = system.halo.owned_ids, system.halo.offset
+        same = offset == self._offset and np.array_equal(ids, self._ids)
+        if global_all(self.comm, same):
+            return
+        rows_then = previous_rows(self.comm, self._ids, self._offset, ids)
+        matched = np.flatnonzero(rows_then >= 0)
+        now = PETSc.IS().createGeneral((offset + matched).astype(PETSc.IntType), comm=self.comm)
+        then = PETSc.IS().createGeneral(rows_then[matched].astype(PETSc.IntType), comm=self.comm)
+        x_then, y_then = self.inner.getOperators()[1].createVecs()
+        template = matrix.createVecLeft()
+        self._map = (PETSc.Scatter().create(template, now, x_then, then), x_then, y_then)
+        for item in (now, then, template):
+            item.destroy()
+
+    def set_up(self, system, matrix, csr):
+        """Set the inner PC up on `matrix`, the matrix of `system` on the arrays `csr`
+        (collective)."""
+        self._free_map()
+        self.inner.reset()  # the old set-up, whose sizes may differ
+        self.inner.setOperators(matrix, matrix)  # the PC keeps its own reference to it
+        self._csr = csr  # and this one to its arrays
+        self.inner.setUp()
+        self._ids = np.array(system.halo.owned_ids, dtype=np.int64)
+        self._offset = system.halo.offset
+        self._fewest, self._due, self.fresh = None, False, True
+        self.setups += 1
+
+    def solved(self, iterations):
+        """After each solve: a new set-up before the next one when this solve took more than
+        `margin` iterations beyond the fewest since the set-up (the same on every rank)."""
+        self._fewest = iterations if self._fewest is None else min(self._fewest, iterations)
+        self._due = iterations > self._fewest + self.margin
+
+    def apply(self, pc, x, y):
+        """y = the inner PC applied to x, through the map to the set-up's rows (collective)."""
+        if self._map is None:
+            self.inner.apply(x, y)
+            return
+        scatter, x_then, y_then = self._map
+        x_then.zeroEntries()
+        scatter.scatter(x, x_then, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.FORWARD)
+        self.inner.apply(x_then, y_then)
+        x.copy(y)
+        scatter.scatter(y_then, y, PETSc.InsertMode.INSERT_VALUES, PETSc.ScatterMode.REVERSE)
+
+    def _free_map(self):
+        if self._map is not None:
+            for item in self._map:
+                item.destroy()
+        self._map = None
+
+    def release(self):
+        """Free the inner PC and the map (collective; not `destroy`, which PETSc calls on a
+        python PC's context)."""
+        self._free_map()
+        self.inner.destroy()
+
+
+def _drop_python_pc(ksp):
+    """Give the KSP a plain PC in place of its python one (local: frees the python context)."""
+    if ksp.handle:
+        ksp.getPC().setType(PETSc.PC.Type.NONE)
 
 
 def _reason_name(code):
