@@ -8,6 +8,7 @@ import xml.etree.ElementTree as ElementTree
 import h5py
 import meshio
 import numpy as np
+import pytest
 
 from fpm_petsc.diagnostics import COLUMNS
 from fpm_petsc.simulation import Simulation
@@ -77,3 +78,56 @@ def test_plot_and_export_read_what_the_ranks_wrote(comm, tmp_path):
         ok &= {"pressure", "velocity", "id", "free_surface"} <= set(mesh.point_data)
         ok &= len(np.unique(mesh.point_data["id"])) == len(mesh.points)
     assert comm.bcast(bool(ok), root=0)
+
+
+def test_the_index_is_appended_and_complete_after_every_snapshot(tmp_path):
+    """Each snapshot appends its grid to particles.xdmf; before and after each the file is a
+    complete document that XML parsers and meshio's time-series reader open, with every
+    snapshot so far, and its bytes before the closing tags are those it had: the same file
+    (inode) written in place, not a new one renamed over it."""
+    from mpi4py import MPI
+
+    from fpm_petsc.io.hdf5 import write_particles
+    from fpm_petsc.io.xdmf import TAIL, TimeSeriesIndex
+
+    path, before = os.path.join(tmp_path, "particles.xdmf"), b""
+    index = inode = None
+    for k, time in enumerate((0.0, 0.5, 1.0, 1.5)):
+        n = 5 + k
+        fields = {"position": np.arange(3.0 * n).reshape(n, 3), "vertex": np.arange(n),
+                  "pressure": np.full(n, time)}
+        name = f"snapshot_{k}.h5"
+        write_particles(MPI.COMM_SELF, os.path.join(tmp_path, name), fields)
+        entry = (time, name, {f: (v.shape, v.dtype) for f, v in fields.items()})
+        if index is None:
+            index = TimeSeriesIndex(path, [entry])
+            inode = os.stat(path).st_ino
+        else:
+            index.append(*entry)
+        assert os.stat(path).st_ino == inode
+        with open(path, "rb") as f:
+            now = f.read()
+        assert now.startswith(before[:len(before) - len(TAIL)]) and now.endswith(TAIL.encode())
+        before = now
+        grids = ElementTree.parse(path).getroot().findall("./Domain/Grid/Grid")
+        assert [float(g.find("Time").get("Value")) for g in grids] == [0.0, 0.5, 1.0, 1.5][:k + 1]
+        reader = meshio.xdmf.TimeSeriesReader(path)
+        reader.read_points_cells()
+        assert reader.num_steps == k + 1
+        t, point_data, _ = reader.read_data(k)
+        assert t == time and np.array_equal(point_data["pressure"], fields["pressure"])
+
+
+@pytest.mark.multirank
+def test_ranks_write_their_rows_collectively_even_with_none(comm, tmp_path):
+    from fpm_petsc.io.hdf5 import read_particles, write_particles
+
+    path = os.path.join(comm.bcast(str(tmp_path), root=0), "rows.h5")
+    n = 0 if comm.rank == comm.size - 1 else 3 + comm.rank  # the last rank has no particle
+    fields = {"id": np.full(n, comm.rank, np.int64), "x": np.full((n, 2), 0.5 * comm.rank)}
+    write_particles(comm, path, fields, attributes={"time": 1.5})
+    comm.Barrier()
+    written = read_particles(path)
+    expected = np.concatenate([np.full(3 + r, r) for r in range(comm.size - 1)])
+    assert np.array_equal(written["id"], expected)
+    assert np.array_equal(written["x"], 0.5 * np.stack([expected, expected], axis=1))

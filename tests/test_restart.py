@@ -4,6 +4,7 @@ import os
 
 import numpy as np
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from fpm_petsc.diagnostics import COLUMNS
 from fpm_petsc.simulation import Simulation
@@ -30,9 +31,9 @@ def _same(a, b, rtol, skip=()):
                for x, y in zip(a, b) for c in COMPARED if c not in skip)
 
 
-def test_restart_on_the_same_ranks_continues_exactly(comm, tmp_path):
-    base = comm.bcast(str(tmp_path), root=0)
-    scene = drop_scene(**SETTINGS)
+def _full_and_resumed(comm, base, scene):
+    """The rows of a run and of the same run resumed from its checkpoint of step 5 (and the
+    checkpoint)."""
     Simulation(comm, scene, output=os.path.join(base, "full"), quiet=True).run()
     full = _rows(comm, os.path.join(base, "full"))
     checkpoint = os.path.join(base, "full", "checkpoints", "step_0000005.h5")
@@ -44,6 +45,20 @@ def test_restart_on_the_same_ranks_continues_exactly(comm, tmp_path):
     resumed.run()
     again = _rows(comm, os.path.join(base, "resumed"))
     assert [r["step"] for r in again] == [6, 7, 8, 9, 10]
+    return full, again, checkpoint
+
+
+def test_restart_on_the_same_ranks_continues_exactly(comm, tmp_path):
+    # Exactly where every solve sets up its own preconditioner (a kept one is not in the
+    # checkpoint; see the next test).
+    base = comm.bcast(str(tmp_path), root=0)
+    scene = drop_scene(**SETTINGS)
+    options = PETSc.Options()
+    options["fpm_pressure_reuse_preconditioner"] = "false"
+    try:
+        full, again, checkpoint = _full_and_resumed(comm, base, scene)
+    finally:
+        options.delValue("fpm_pressure_reuse_preconditioner")
     assert _same(again, full[5:], rtol=1e-12)
     # On one rank from the same checkpoint: the same to solver tolerance.
     if comm.size > 1:
@@ -52,6 +67,15 @@ def test_restart_on_the_same_ranks_continues_exactly(comm, tmp_path):
         serial.run()
         assert _same(_rows(MPI.COMM_SELF, os.path.join(base, f"serial{comm.rank}")), full[5:],
                      rtol=1e-7, skip=SOLVER)
+
+
+def test_restart_with_the_kept_preconditioner_continues_to_solver_tolerance(comm, tmp_path):
+    # The resumed run sets its preconditioner up at its first step, the full run keeps the one
+    # of an earlier step: the iterations differ, the pressures by about the solver's tolerance
+    # (1e-12; measured: 8e-12 of the mean pressure).
+    base = comm.bcast(str(tmp_path), root=0)
+    full, again, _ = _full_and_resumed(comm, base, drop_scene(**SETTINGS))
+    assert _same(again, full[5:], rtol=1e-9, skip=SOLVER)
 
 
 def test_an_interrupted_checkpoint_leaves_the_previous_one_loadable(comm, tmp_path):

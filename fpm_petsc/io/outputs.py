@@ -10,7 +10,7 @@ import numpy as np
 from ..diagnostics import COLUMNS
 from ..parallel import barrier, global_count, owned_offset
 from .hdf5 import write_particles
-from .xdmf import entries_from_files, write_index, write_single
+from .xdmf import TimeSeriesIndex, entries_from_files, write_single
 
 
 def prepare_directory(comm, directory):
@@ -56,7 +56,8 @@ class Snapshots:
         self.directory = directory
         self.fields = fields  # the scene's output.fields
         self.count = count  # snapshots written so far (in earlier runs too)
-        self._entries = entries_from_files(directory, count) if count and comm.rank == 0 else []
+        self._earlier = entries_from_files(directory, count) if count and comm.rank == 0 else []
+        self._index = None  # particles.xdmf, from the first snapshot of this run on (rank 0)
 
     def write(self, state):
         """The next snapshot of `state` (collective)."""
@@ -75,8 +76,12 @@ class Snapshots:
         self.count += 1
         if self.comm.rank == 0:
             datasets = {k: ((total,) + v.shape[1:], v.dtype) for k, v in fields.items()}
-            self._entries.append((state.time, f"snapshots/{name}", datasets))
-            write_index(os.path.join(self.directory, "particles.xdmf"), self._entries)
+            entry = (state.time, f"snapshots/{name}", datasets)
+            if self._index is None:  # the earlier runs' snapshots and this one, whole
+                self._index = TimeSeriesIndex(os.path.join(self.directory, "particles.xdmf"),
+                                              self._earlier + [entry])
+            else:
+                self._index.append(*entry)
             write_single(os.path.join(self.directory, "snapshots", name.replace(".h5", ".xdmf")),
                          state.time, name, datasets)
 

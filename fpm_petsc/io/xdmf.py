@@ -2,8 +2,12 @@
 
 Each snapshot is an HDF5 file (written in parallel, see hdf5.py); the index lists them as a
 temporal collection of poly-vertex grids. Only rank 0 writes it, from the counts and times it is
-given; it is rewritten after each snapshot through a temporary file, so a reader never sees a
-half-written index.
+given. It is appended to (TimeSeriesIndex): each new grid is written over the closing tags with
+the closing tags after it, in one write at their offset, so that between snapshots the file is
+always a complete document, its bytes before the closing tags never change, and a snapshot
+costs one grid however many came before (rewriting the whole index at every snapshot was
+quadratic in their number). A run that starts over (or restarts) writes it whole once, through a
+temporary file.
 """
 import os
 from xml.sax.saxutils import quoteattr
@@ -39,27 +43,53 @@ def _grid(time, h5, datasets, with_time=True):
     return "\n".join(parts)
 
 
-def _write(path, body):
+HEAD = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n<Domain>\n'
+        '<Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n')
+TAIL = '</Grid>\n</Domain>\n</Xdmf>\n'
+
+
+def _write(path, text):
     temporary = path + ".tmp"
     with open(temporary, "w") as f:
-        f.write('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n<Domain>\n' + body
-                + '\n</Domain>\n</Xdmf>\n')
+        f.write(text)
     os.replace(temporary, path)
 
 
 def write_index(path, snapshots):
-    """Write the XDMF file `path` for snapshots = [(time, h5 path relative to the index,
+    """Write the XDMF file `path` whole for snapshots = [(time, h5 path relative to the index,
     {dataset name: (shape, numpy dtype)})], each holding "position" (n, 3) and "vertex" (the
     row numbers 0 .. n-1, the poly-vertex connectivity) (local: call on one rank)."""
-    grids = [_grid(*snapshot) for snapshot in snapshots]
-    _write(path, '<Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
-           + "\n".join(grids) + '\n</Grid>')
+    _write(path, HEAD + "".join(_grid(*snapshot) + "\n" for snapshot in snapshots) + TAIL)
+
+
+class TimeSeriesIndex:
+    """The XDMF index at `path`, written whole for the snapshots given, then appended to one
+    snapshot at a time (local: on one rank)."""
+
+    def __init__(self, path, snapshots=()):
+        self.path = path
+        write_index(path, snapshots)
+        self._tail_at = os.path.getsize(path) - len(TAIL.encode())
+
+    def append(self, time, h5, datasets):
+        """Add a snapshot (as write_index's entries): its grid and the closing tags, written
+        in one pwrite over the old closing tags."""
+        data = (_grid(time, h5, datasets) + "\n" + TAIL).encode()
+        fd = os.open(self.path, os.O_WRONLY)
+        try:
+            written = os.pwrite(fd, data, self._tail_at)
+        finally:
+            os.close(fd)
+        if written != len(data):
+            raise OSError(f"{self.path}: wrote {written} of {len(data)} bytes of a snapshot's grid")
+        self._tail_at += len(data) - len(TAIL.encode())
 
 
 def write_single(path, time, h5, datasets):
     """An XDMF file for one snapshot (one grid without a Time element: what meshio.read
     opens; the time is in the grid's name) (local)."""
-    _write(path, _grid(time, h5, datasets, with_time=False))
+    _write(path, '<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n<Domain>\n'
+           + _grid(time, h5, datasets, with_time=False) + '\n</Domain>\n</Xdmf>\n')
 
 
 def entries_from_files(directory, count):
