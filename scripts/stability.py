@@ -31,6 +31,7 @@ import fpm_petsc  # noqa: F401
 from fpm_petsc.geometry import FLUID, body_id_starts, nearest_wall
 from fpm_petsc.io.results import read_diagnostics, read_snapshot, snapshot_paths
 from fpm_petsc.scene import load
+from fpm_petsc.study.measures import equivalent_radius
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HARD = os.path.join(ROOT, "cases", "hard")
@@ -384,11 +385,11 @@ def patch_checks(scene, d, snaps, summary, directory):
 
 def rest_checks(scene, d, snaps, summary, directory):
     """A drop at rest: the mean pressure within 1% of sigma / R at every step (R from the
-    first row's volume), the spurious currents not growing (the largest speed of the last 1,000
+    scene's area: the measured volume counts the surface's half-spacing skin), the spurious currents not growing (the largest speed of the last 1,000
     steps below that of the first 1,000), and the free-surface count steady (it changes on fewer
     than 1% of the steps, by at most 2 particles from its first value)."""
     sigma = scene.fluid["surface_tension"]
-    radius = math.sqrt(d["volume"][0] / math.pi)
+    radius = equivalent_radius(scene)
     dev = np.abs(d["mean_pressure"] / (sigma / radius) - 1)
     k = int(np.argmax(dev))
     drift = d["mean_pressure"][-1] - d["mean_pressure"][0]

@@ -8,7 +8,6 @@ square blocks' impact takes 0.207 of the kinetic energy at spacing 0.1 and 0.239
 the theory's 0.270, and their measured volume jumps by the gap between their faces (+5.9% at
 0.1) when they touch."""
 import json
-import math
 import os
 import sys
 
@@ -20,6 +19,7 @@ from fpm_petsc.geometry import FLUID, nearest_wall
 from fpm_petsc.parallel import global_all, global_max
 from fpm_petsc.scene import SceneError, load, parse
 from fpm_petsc.simulation import Simulation
+from fpm_petsc.study.measures import equivalent_radius
 
 from compare import assert_same_state
 
@@ -177,11 +177,12 @@ def test_square_blocks_fly_freely_and_the_impact_only_takes_energy(comm):
 
 def test_a_drop_at_rest_stays_at_rest(comm):
     """The drop at rest (cases/hard/drop_rest.toml) for 200 steps: the mean pressure within
-    1% of sigma / R (measured 0.23%), the spurious currents decaying (the largest speed of the
+    1% of sigma / R (measured 0.15%), the spurious currents decaying (the largest speed of the
     last 50 steps below a tenth of the first 50's: measured 2e-4 against 0.016), the same 63
     surface particles throughout, no rise of E + D."""
-    d = _rows(Simulation(comm, _scene("drop_rest"), quiet=True), steps=200)
-    radius = math.sqrt(d["volume"][0] / math.pi)
+    scene = _scene("drop_rest")
+    d = _rows(Simulation(comm, scene, quiet=True), steps=200)
+    radius = equivalent_radius(scene)  # the volume counts the surface's half-spacing skin
     assert np.abs(d["mean_pressure"] * radius - 1).max() < 0.01
     assert d["max_speed"][-50:].max() < 0.1 * d["max_speed"][:50].max()
     assert (d["n_free_surface"] == d["n_free_surface"][0]).all()
