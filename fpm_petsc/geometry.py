@@ -5,7 +5,9 @@ jittered or stratified-random inside if asked, with particles placed along curve
 outlines at about the spacing and the interior kept half a spacing inside them
 (docs/design-notes.md, "Filling bodies and walls": clipped lattices without boundary particles
 blew up). Fluid particles closer than
-0.9 spacings to a wall or boundary are left out: the first fluid layer sits a spacing from it.
+`particles.wall_clearance` (0.9) spacings to a wall or boundary are left out: the first fluid
+layer sits a spacing from it. `particles.displaced_fraction` of the particles, picked at random,
+are then shifted by `particles.displacement` spacings in a random direction (displace).
 Walls, inflow and outflow boundaries are polylines with the fluid on their left; their particles
 carry the outward (away from the fluid) unit normal. Candidate k of body b gets the permanent id
 offset_b + k, the same on any rank count.
@@ -16,6 +18,7 @@ import numpy as np
 
 from .domain import Domain, image_shifts
 from .expressions import Expression, ExpressionError
+from .kernels import get as kernels
 from .scene import SceneError
 from .seeding import hashed_uniform, index_share
 
@@ -152,6 +155,19 @@ def _shift(k, layout, jitter, seed, step):
     return amplitude * step * (2 * u - 1)
 
 
+def displace(x, k, fraction, distance, seed):
+    """Candidates k picked with probability `fraction` (u_3(k) < fraction) moved by `distance`
+    in the direction of the angle a = 2 pi u_4(k): x_k += distance (cos a, sin a), with u_s the
+    counter-based uniform numbers of stream s (the same particles on any number of ranks)."""
+    if fraction <= 0.0 or len(k) == 0:
+        return x
+    picked = hashed_uniform(seed, k, 3) < fraction
+    angle = 2 * np.pi * hashed_uniform(seed, k[picked], 4)
+    x = x.copy()
+    x[picked] += distance * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return x
+
+
 def wall_points(wall, dx, domain=None):
     """(positions, outward unit normals) of the particles along a wall (or boundary) polyline;
     one that ends one period from its start in a periodic `domain` (a channel's wall across the
@@ -207,28 +223,33 @@ def closed_loops(lines, tolerance=1e-9):
     return loops
 
 
-def nearest_wall(walls, x, domain=None):
+def nearest_wall(walls, x, domain=None, backend="compiled"):
     """(side, distance, normal) of each point's nearest wall segment: the signed distance
     behind it (> 0 means behind the wall, outside the fluid), the distance to it and its outward
-    unit normal; -inf, inf and 0 where there are no walls. In a periodic `domain` the nearest
-    of the walls' periodic images counts."""
-    side = np.full(len(x), -np.inf)
-    nearest = np.full(len(x), np.inf)
-    normal = np.zeros_like(x)
-    for shift in image_shifts(domain, x.shape[1]):
-        y = x + shift  # the point's image: the wall's image at -shift
-        for wall in walls:
-            line = np.array(wall.polyline, dtype=np.float64)
-            for a, b in zip(line[:-1], line[1:]):
-                edge = b - a
-                foot = segment_foot(y, a, b)
-                distance = np.linalg.norm(y - foot, axis=1)
-                outward = np.array([edge[1], -edge[0]]) / np.linalg.norm(edge)
-                closer = distance < nearest - 1e-12
-                side = np.where(closer, (y - foot) @ outward, side)
-                normal[closer] = outward
-                nearest = np.minimum(nearest, distance)
+    unit normal; -inf, inf and 0 where there are no walls. Of segments at the same distance
+    (within 1e-12) the first, in the order of the walls and their polylines, counts; in a
+    periodic `domain` the nearest of the walls' periodic images (the first image of a tie)."""
+    starts, ends = wall_segments(walls)
+    x = np.asarray(x, dtype=np.float64).reshape(-1, 2)
+    side, nearest, normal = None, None, None
+    for shift in image_shifts(domain, 2):  # the point's image: the wall's image at -shift
+        s, d, n = kernels(backend).nearest_segment(x + shift, starts, ends)
+        if side is None:
+            side, nearest, normal = s, d, n
+            continue
+        closer = d < nearest - 1e-12
+        side, nearest = np.where(closer, s, side), np.where(closer, d, nearest)
+        normal = np.where(closer[:, None], n, normal)
     return side, nearest, normal
+
+
+def wall_segments(walls):
+    """(starts, ends) (n_segments, 2) of the segments of the walls' polylines, in order."""
+    lines = [np.array(wall.polyline, dtype=np.float64) for wall in walls]
+    if not lines:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return (np.concatenate([line[:-1] for line in lines]),
+            np.concatenate([line[1:] for line in lines]))
 
 
 def initial_particles(scene, rank=0, size=1):
@@ -247,9 +268,11 @@ def initial_particles(scene, rank=0, size=1):
         k = index_share(count, rank, size)
         x, keep = place(k, settings["layout"], settings["jitter"], settings["seed"] + offset,
                         settings["outline_jitter"])
+        x = displace(x, k, settings["displaced_fraction"], settings["displacement"] * dx,
+                     settings["seed"] + offset)
         if scene.walls or scene.boundaries:
             _, near, _ = nearest_wall(scene.walls + scene.boundaries, x, domain)
-            keep &= near >= 0.9 * dx
+            keep &= near >= settings["wall_clearance"] * dx
         x, k = x[keep], k[keep]
         if domain is not None:
             x = domain.wrap(x)
