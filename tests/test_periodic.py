@@ -169,7 +169,8 @@ def _seam_damaged_box(comm):
         state.append({"x": np.array([[0.992, 0.525]]), "v": np.zeros((1, 2)), "p": np.zeros(1),
                       "kind": np.array([FLUID], dtype=state["kind"].dtype),
                       "normal": np.zeros((1, 2)), "ids": np.array([state.next_id]),
-                      "free_surface": np.zeros(1, dtype=bool), "curvature": np.zeros(1)})
+                      "free_surface": np.zeros(1, dtype=bool), "curvature": np.zeros(1),
+                      "mass": np.array([0.05 ** 2])})
     state.next_id += 1
     return sim
 
@@ -197,7 +198,7 @@ def test_management_fills_a_hole_on_the_seam_and_merges_across_it(comm):
     assert global_count(comm, state["ids"] == first_new - 1) == 0  # the partner is gone
 
 
-@pytest.mark.ranks_compared
+@pytest.mark.multirank
 def test_one_and_all_ranks_manage_the_seam_alike(comm):
     sim, serial = _seam_damaged_box(comm), _seam_damaged_box(MPI.COMM_SELF)
     _manage(sim)
@@ -271,7 +272,7 @@ def test_both_solvers_pin_the_same_pressure(comm):
     system.halo.destroy()
 
 
-@pytest.mark.ranks_compared
+@pytest.mark.multirank
 def test_the_pinned_pressure_is_the_same_on_one_and_all_ranks(comm):
     cloud, system, _ = _periodic_poisson(comm, 28)
     serial_cloud, serial, _ = _periodic_poisson(MPI.COMM_SELF, 28)
@@ -288,13 +289,13 @@ def test_the_centre_of_a_body_across_a_seam_is_its_own(comm):
     mine = index_share(len(g), comm.rank, comm.size)
     domain = Domain(periodic=(True, True), **UNIT)
     x = domain.wrap(g[mine] + [0.02, 0.97])
-    offsets = _offsets_from_centre(comm, x, len(g), domain)
+    offsets = _offsets_from_centre(comm, x, np.ones(len(x)), len(g), domain)
     assert global_max(comm, np.abs(offsets - g[mine]), empty=0.0) < 1e-12
-    plain = _offsets_from_centre(comm, g[mine] + [0.5, 0.5], len(g), None)
+    plain = _offsets_from_centre(comm, g[mine] + [0.5, 0.5], np.ones(len(x)), len(g), None)
     assert global_max(comm, np.abs(plain - g[mine]), empty=0.0) < 1e-12
 
 
-@pytest.mark.ranks_compared
+@pytest.mark.multirank
 def test_a_short_taylor_green_run_agrees_on_one_and_all_ranks(comm):
     scene = load(os.path.join(CASES, "taylor_green.toml"))
     scene = dataclasses.replace(scene, pressure=dict(scene.pressure, rtol=1e-12))
