@@ -211,6 +211,24 @@ def test_a_solve_the_kept_preconditioner_fails_is_done_again(comm):
     assert info.iterations == limit + fresh.iterations
 
 
+def test_a_stale_preconditioner_is_given_up_on_at_its_iteration_limit(comm, monkeypatch):
+    # With the limit at the fewest iterations since the set-up (STALE_FACTOR 1, STALE_EXTRA 0),
+    # the other cloud's solve (it needs more with the kept set-up: the test above) stops there
+    # and is done again with a new set-up.
+    from fpm_petsc.pressure import krylov
+
+    monkeypatch.setattr(krylov, "STALE_FACTOR", 1)
+    monkeypatch.setattr(krylov, "STALE_EXTRA", 0)
+    first = poisson_case(comm, "disk", 41, seed=1)
+    other = poisson_case(comm, "disk", 41, seed=2)
+    _, fresh = _solve(other, "krylov")
+    solver = make_solver("krylov", comm, rtol=1e-11)
+    _, info_first = solver.solve(first.system, np.zeros(first.system.n_owned))
+    p, info = solver.solve(other.system, np.zeros(other.system.n_owned))
+    assert info.converged and info.residual <= 1e-11 and solver.setups == 2
+    assert info.iterations == info_first.iterations + fresh.iterations
+
+
 def test_without_reuse_every_solve_sets_up_its_preconditioner(comm):
     options = PETSc.Options()
     options["fpm_pressure_reuse_preconditioner"] = "false"

@@ -46,6 +46,7 @@ DEFAULT_OPTIONS = {
     "pc_hypre_boomeramg_strong_threshold": "0.5",
 }
 REUSE_MARGIN = 2  # iterations beyond the fewest since the set-up that call for a new one
+STALE_FACTOR, STALE_EXTRA = 3, 5  # a kept set-up's solve stops at 3 x its fewest + 5, redone
 
 
 def set_default_options(options, prefix=PREFIX):
@@ -68,6 +69,7 @@ class KrylovSolver:
         set_default_options(DEFAULT_OPTIONS, prefix)
         self.comm = comm
         self.rtol = float(rtol)
+        self.max_iterations = int(max_iterations)
         self.ksp = PETSc.KSP().create(comm=comm)
         self.ksp.setOptionsPrefix(prefix)
         self.ksp.setTolerances(rtol=self.rtol, atol=0.0, max_it=int(max_iterations))
@@ -137,7 +139,12 @@ class KrylovSolver:
         b.setArray(system.project(system.rhs))
         p0 = np.asarray(p0, dtype=np.float64)
         x.setArray(p0)
+        limit = self.kept.iteration_limit() if self.kept and not self.kept.fresh else None
+        if limit is not None:  # a kept preconditioner gone stale is given up on early
+            self.ksp.setTolerances(max_it=min(limit, self.max_iterations))
         self.ksp.solve(b, x)
+        if limit is not None:
+            self.ksp.setTolerances(max_it=self.max_iterations)
         iterations, reason = int(self.ksp.getIterationNumber()), self.ksp.getConvergedReason()
         if self.kept and reason <= 0 and not self.kept.fresh:
             self.kept.set_up(system, self._preconditioning(self._matrix), self._csr)
@@ -227,6 +234,13 @@ class KeptPreconditioner:
         self._offset = system.halo.offset
         self._fewest, self._due, self.fresh = None, False, True
         self.setups += 1
+
+    def iteration_limit(self):
+        """The most iterations a solve with this set-up may take before it is set up again and
+        the solve redone: STALE_FACTOR times the fewest since the set-up, plus STALE_EXTRA (None
+        before its first solve). On the dam break at 4e4 particles a stale set-up took 206
+        iterations where a fresh one takes 8 (scripts/bench_step.py)."""
+        return None if self._fewest is None else STALE_FACTOR * self._fewest + STALE_EXTRA
 
     def solved(self, iterations):
         """After each solve: a new set-up before the next one when this solve took more than
