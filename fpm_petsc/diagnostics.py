@@ -125,8 +125,9 @@ def surface_edges(state, view, triangles):
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, np.zeros(0), np.zeros(0, dtype=bool)
     pairs = triangles[:, list(_EDGES)].reshape(-1, 2)  # the local ends of every edge
-    keys = np.sort(view.ids[pairs], axis=1)  # the same edge, either way round
-    _, first, count = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    ends = np.sort(view.ids[pairs], axis=1)  # the same edge, either way round
+    keys = ends[:, 0] * (int(ends[:, 1].max()) + 1) + ends[:, 1]  # one integer per edge
+    _, first, count = np.unique(keys, return_index=True, return_counts=True)
     edge = pairs[first[count == 1]]
     edge = edge[view.fluid_l[edge].all(axis=1)]
     ids = view.ids[edge]
