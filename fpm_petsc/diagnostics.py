@@ -40,9 +40,9 @@ _EDGES = ((0, 1), (1, 2), (2, 0))
 
 def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None, dt=0.0):
     """The physical columns for the owned particles of all ranks (collective), with `view` the
-    step's view of the positions the state now has; gravity (a vector or None), sigma and the
-    viscous dissipation density 2 mu D:D of the owned particles (or None) for the energies.
-    The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
+    step's view of the positions the state now has; gravity (a vector or None), sigma and this
+    rank's share of the viscous dissipation rate (viscosity.dissipation_share, or None) for the
+    energies. The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
     integrates it into dissipated_energy), the fluid's mass as "mass". dt: the step's."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
@@ -60,7 +60,7 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     surface = sigma * global_sum(comm, edges[2][edges[3]].sum()) if sigma > 0 else 0.0
     rate = 0.0
     if dissipation is not None:
-        rate = global_sum(comm, mass @ dissipation[fluid]) / physics.rho
+        rate = global_sum(comm, dissipation)
     fluid_neighbours = view.count_neighbours(view.fluid_l)[fluid]
     return {
         "n_fluid": n,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fpm_petsc.diagnostics import measure
-from fpm_petsc.effects.viscosity import strain_squared
+from fpm_petsc.effects.viscosity import dissipation_share, strain_squared
 from fpm_petsc.geometry import FLUID
 from fpm_petsc.scene import parse
 from fpm_petsc.simulation import Simulation
@@ -23,7 +23,8 @@ def _row(comm, text, velocity=None, gravity=None, sigma=0.0):
         fluid = (state["kind"] == FLUID)[:, None]
         state.arrays["v"] = np.where(fluid, velocity(state["x"]), 0.0)
     view, ops, _ = sim.stepper.geometry(state)
-    dissipation = 2 * MU * strain_squared(ops, view.extend(state["v"]))
+    dissipation = dissipation_share(state, 2 * MU * strain_squared(ops, view.extend(state["v"])),
+                                    sim.physics.rho)
     row = measure(comm, state, view, sim.physics, gravity=gravity, sigma=sigma,
                   dissipation=dissipation)
     view.destroy()

@@ -1,6 +1,7 @@
 """The midpoint step (pressure.projection = "midpoint", Stepper.step): second order in time
 where the paper's step is first order, and the pressure does no work; scenes it is not for are
 refused."""
+import csv
 import dataclasses
 import os
 
@@ -98,3 +99,19 @@ projection = "midpoint"
 """
     with pytest.raises(SceneError, match="pressure.projection"):
         parse(text, "m.toml")
+
+
+def test_a_midpoint_run_dissipates_the_vortex_energy_on_any_ranks(comm, tmp_path):
+    """Simulation.run of the vortex at 25 across to t = 0.3 (the particles migrate between the
+    step and its diagnostics row): the dissipated energy against the exact
+    K_0 (1 - exp(-16 pi^2 nu t)), K_0 = 1/4 (measured -4.8% on 1 and 2 ranks)."""
+    scene = _vortex("midpoint")
+    scene = dataclasses.replace(scene, scene=dict(scene.scene, end_time=0.3),
+                                output=dict(scene.output, every=0.3))
+    directory = comm.bcast(str(tmp_path) if comm.rank == 0 else None)
+    summary = Simulation(comm, scene, output=directory, quiet=True).run()
+    assert summary["end"] == "completed"
+    with open(os.path.join(directory, "diagnostics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    exact = 0.25 * (1 - np.exp(-16 * np.pi ** 2 * 0.01 * float(rows[-1]["time"])))
+    assert float(rows[-1]["dissipated_energy"]) == pytest.approx(exact, rel=0.08)

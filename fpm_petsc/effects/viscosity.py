@@ -31,7 +31,7 @@ class Viscosity(Part):
         self.viscous_factor = viscous_factor
         self.physics = physics
         self.laplacian_diagonal = None  # largest |L_ii| over the fluid of the last stencils
-        self.dissipation = None  # 2 mu D : D of the owned particles in the last step
+        self.dissipation = None  # this rank's share of the last step's dissipation rate
 
     @classmethod
     def from_scene(cls, scene, setup):
@@ -59,7 +59,8 @@ class Viscosity(Part):
         lap = viscous_laplacian(ops.laplacian, flow.view.x, flow.view.neighbours, rows,
                                 state["normal"][rows], ph.h, ph.alpha, v_l)
         flow.v_star[flow.fluid] += flow.dt * self.mu / ph.rho * lap[flow.fluid]
-        self.dissipation = 2 * self.mu * strain_squared(ops, v_l)
+        self.dissipation = dissipation_share(state, 2 * self.mu * strain_squared(ops, v_l),
+                                             ph.rho)
 
     def report(self, state, info):
         info.dissipation = self.dissipation
@@ -147,3 +148,12 @@ def viscous_laplacian(laplacian, x_local, neighbours, surface_rows, normals, h, 
                                         h, alpha)
     return np.stack([uu @ v_local[:, 0] + uv @ v_local[:, 1],
                      vu @ v_local[:, 0] + vv @ v_local[:, 1]], axis=1)
+
+
+def dissipation_share(state, density, rho):
+    """This rank's share of the viscous dissipation rate, sum over its fluid particles of
+    (m_i / rho) Phi_i with Phi = 2 mu D : D (`density`, per owned particle): a number, taken
+    when the particles and their masses are those of the step (they may migrate before the
+    diagnostics row: the midpoint step's second half moves them)."""
+    fluid = state["kind"] == FLUID
+    return float(state["mass"][fluid] @ density[fluid]) / rho
