@@ -149,6 +149,10 @@ SECTIONS = {
 PERIODIC_AXES = ("x", "y")
 PERIOD_IN_H = 4.0  # the shortest period, in smoothing lengths
 
+# h below this many spacings is refused: the hard cases' dam break ran away at 2 (dt below
+# min_dt by t = 0.045) and passed every check at the paper's 2.38 (h = 0.01 at spacing 0.0042)
+# and at 2.5 (scripts/stability.py, docs/stability.md)
+MIN_H_SPACINGS = 2.35
 SNAPSHOT_FIELDS = ("velocity", "pressure", "free_surface", "normal", "curvature")
 
 BODY_FIELDS = {
@@ -439,11 +443,11 @@ def parse(text, path="<scene>"):
         raise SceneError(path, "output.fields", f"unknown field {sorted(unknown)[0]!r} (known: "
                                                 f"{', '.join(SNAPSHOT_FIELDS)})")
     particles = sections["particles"]
-    if particles["smoothing_length"] < 2.0 * particles["spacing"]:
+    if particles["smoothing_length"] < MIN_H_SPACINGS * particles["spacing"] * (1 - 1e-9):
         raise SceneError(path, "particles.smoothing_length",
-                         f"h = {particles['smoothing_length']:g} is below 2 spacings "
-                         f"({2 * particles['spacing']:g}): too few neighbours for a "
-                         "second-order stencil")
+                         f"h = {particles['smoothing_length']:g} is below {MIN_H_SPACINGS:g} "
+                         f"spacings ({MIN_H_SPACINGS * particles['spacing']:g}): the smallest "
+                         "ratio the hard cases show stable (docs/stability.md)")
     pressure = sections["pressure"]
     if pressure["sweep"] == "jacobi" and pressure["relaxation"] > 1.0:
         raise SceneError(path, "pressure.relaxation",
