@@ -16,7 +16,7 @@ DEBS := python3-petsc4py python3-mpi4py openmpi-bin python3-h5py-mpi python3-mes
 STAMP := $(VENV)/.installed
 SOURCES := setup.py $(wildcard src/*.c src/*.h src/*.pyx)
 
-.PHONY: install demo test bench validate stability clean check-paraview paraview-debs
+.PHONY: install demo test bench validate stability study clean check-paraview paraview-debs
 
 install: $(STAMP)
 
@@ -54,6 +54,11 @@ validate: install
 
 # The hard cases of cases/hard/ on 2 ranks, judged by the checks of issue 10; the report is
 # docs/stability.md (STABILITY_ARGS="--fast" for the fast subset, "--cases NAME ..." for some).
+# The short study (docs/accuracy-cost.md): both pressure solvers on the manufactured Poisson
+# problem at three resolutions.
+study: install
+	$(VENV)/bin/fpm-petsc study studies/poisson_convergence.toml --output out/study
+
 stability: install
 	$(PY) scripts/stability.py --output out/stability $(STABILITY_ARGS)
 
