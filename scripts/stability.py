@@ -164,8 +164,11 @@ def run_case(name, output, ranks, program=PROGRAM):
 
 
 def _last_line(text):
+    """The program's own last line of stderr (fpm-petsc's one-line errors start with
+    "fpm-petsc:"; mpirun adds its banners after them), else the last non-empty line."""
     lines = [line for line in (text or "").splitlines() if line.strip()]
-    return lines[-1] if lines else ""
+    own = [line for line in lines if line.startswith("fpm-petsc:")]
+    return (own or lines or [""])[-1]
 
 
 # --- judging ---------------------------------------------------------------------------------
