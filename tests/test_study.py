@@ -163,7 +163,7 @@ BAD_STUDIES = [
     ('[study]\nscene = "drop.toml"\nreference = "laplace"\n[vary]\nrefine = [1, -1]\n',
      "vary.refine[1]: must be > 0"),
     ('[study]\nscene = "drop.toml"\nreference = "laplace"\n[vary]\nh_over_spacing = [3, 1.5]\n',
-     "vary.h_over_spacing: h = 0.15 is below 2 spacings"),
+     "vary.h_over_spacing: h = 0.15 is below 2.35 spacings"),
     ('[study]\nscene = "drop.toml"\nreference = "laplace"\n[set]\nh_over_spacing = 3\n'
      '"particles.smoothing_length" = 0.3\n', "set.h_over_spacing: sets particles.smoothing_l"),
     ('[study]\nscene = "drop.toml"\nreference = "laplace"\n[set]\nrefine = 2\n[vary]\n'
