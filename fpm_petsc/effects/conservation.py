@@ -19,7 +19,6 @@ only the momentum is corrected: a periodic fluid has no centre to turn about.
 """
 import numpy as np
 
-from ..domain import Domain
 from ..geometry import FLUID
 from ..parallel import global_sum
 from .base import Part
@@ -41,7 +40,7 @@ class MomentumCorrection(Part):
         """For a fluid that nothing outside it pushes: no walls, no inflow or outflow."""
         if scene.walls or scene.boundaries or not scene.particles["momentum_correction"]:
             return None
-        return cls(setup.comm, scene.fluid["gravity"], turn=Domain.from_scene(scene) is None)
+        return cls(setup.comm, scene.fluid["gravity"], turn=setup.physics.domain is None)
 
     def after_correction(self, flow):
         state = flow.state

@@ -8,8 +8,8 @@ chosen through the options database under the prefix `fpm_pressure_`
 defaults.
 
 A pinned system (system.py: no Dirichlet row, the constant in the null space of I - C) is
-solved as P (I - C) p = P d, P taking out the mean over the floating rows: the operator is a
-shell matrix applying I - C and then P, the right side is P d, and BoomerAMG is built on I - C
+solved as P (I - C) p = P d, P taking out the mean over the floating rows: the operator is
+PETSc's MATLRC applying I - C and then P, the right side is P d, and BoomerAMG is built on I - C
 with one floating row replaced by p_k = 0 (nonsingular). With right preconditioning GMRES
 then bounds ||P (d - (I - C) p)|| / ||P d||, and the returned p has mean zero on the floating
 rows. (PETSc's MatNullSpace alone does not do it: the left null vector of the nonsymmetric
@@ -23,7 +23,7 @@ more than `reuse_margin` (REUSE_MARGIN) iterations beyond the fewest since the s
 then it is set up again. The particles move a fraction of h a step, so the matrix changes
 slowly: on the dam break at 4e4 particles (one rank, management off) a BoomerAMG set-up took
 0.23 s, a solve 0.3 s in 7-8 iterations; the one of the first step still gave 8 iterations 11
-steps later, 10 after 14 steps, 13 after 36 (docs/benchmark.md, "Step cost").
+steps later, 10 after 14 steps, 13 after 36 (docs/benchmark.md, "The cost of a step").
 -fpm_pressure_reuse_preconditioner false sets it up for every solve.
 """
 import weakref
