@@ -38,16 +38,18 @@ VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings
 _EDGES = ((0, 1), (1, 2), (2, 0))
 
 
-def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None, dt=0.0):
+def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None, dt=0.0,
+            held=None):
     """The physical columns for the owned particles of all ranks (collective), with `view` the
     step's view of the positions the state now has; gravity (a vector or None), sigma and this
     rank's share of the viscous dissipation rate (viscosity.dissipation_share, or None) for the
     energies. The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
-    integrates it into dissipated_energy), the fluid's mass as "mass". dt: the step's."""
+    integrates it into dissipated_energy), the fluid's mass as "mass". dt: the step's. held:
+    the geometry columns of an earlier row ("volume", "surface_energy") to use instead of
+    measuring them (geometry: a Delaunay triangulation, a third of a step's cost)."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
     n = global_count(comm, fluid)
-    triangles, areas = fluid_triangles(state, view, physics.spacing)
     mass = state["mass"][fluid]
     total_mass = global_sum(comm, mass.sum())
     momentum = global_sum(comm, mass @ v if len(v) else np.zeros(2))
@@ -56,8 +58,7 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     potential = 0.0
     if gravity is not None:  # halfway along the next move (see the module's docstring)
         potential = global_sum(comm, -mass @ ((x + 0.5 * dt * v) @ gravity))
-    edges = surface_edges(state, view, triangles)
-    surface = sigma * global_sum(comm, edges[2][edges[3]].sum()) if sigma > 0 else 0.0
+    shape = held if held is not None else geometry(comm, state, view, physics.spacing, sigma)
     rate = 0.0
     if dissipation is not None:
         rate = global_sum(comm, dissipation)
@@ -72,11 +73,21 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
         "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
         "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
         "front_x": global_max(comm, x[fluid_neighbours >= FRONT_NEIGHBOURS, 0], empty=np.nan),
-        "volume": fluid_volume(comm, state, view, triangles, areas, edges, physics.spacing),
-        "potential_energy": potential, "surface_energy": surface,
-        "total_energy": kinetic + potential + surface,
+        "volume": shape["volume"], "potential_energy": potential,
+        "surface_energy": shape["surface_energy"],
+        "total_energy": kinetic + potential + shape["surface_energy"],
         "dissipation_rate": rate, "mass": total_mass,
     }
+
+
+def geometry(comm, state, view, spacing, sigma):
+    """The columns measured on the fluid's Delaunay triangles: "volume" (fluid_volume) and
+    "surface_energy" (sigma times the free surface's length, surface_edges) (collective)."""
+    triangles, areas = fluid_triangles(state, view, spacing)
+    edges = surface_edges(state, view, triangles)
+    surface = sigma * global_sum(comm, edges[2][edges[3]].sum()) if sigma > 0 else 0.0
+    return {"volume": fluid_volume(comm, state, view, triangles, areas, edges, spacing),
+            "surface_energy": surface}
 
 
 def _offsets_from_centre(comm, x, mass, total_mass, domain):

@@ -121,6 +121,10 @@ SECTIONS = {
         _f("every", "float", None, low=0.0, low_open=True, help="s between particle snapshots"),
         _f("fields", "str_list", ("velocity", "pressure", "free_surface", "normal", "curvature"),
            help="fields in the snapshots, besides position, kind, id and rank"),
+        _f("geometry_every", "int", None, low=1,
+           help="steps between the Delaunay measures (volume, surface energy), held in "
+                "between; also at the first row, each snapshot and the end (default: 10, 1 "
+                "with surface tension)"),
     ],
     "management": [
         _f("enabled", "bool", True, help="fill holes and merge crowded pairs"),
@@ -153,6 +157,10 @@ PERIOD_IN_H = 4.0  # the shortest period, in smoothing lengths
 # min_dt by t = 0.045) and passed every check at the paper's 2.38 (h = 0.01 at spacing 0.0042)
 # and at 2.5 (scripts/stability.py, docs/stability.md)
 MIN_H_SPACINGS = 2.35
+# steps between the Delaunay measures of the diagnostics (volume, surface energy) where no
+# surface tension puts the surface energy in every row's energy budget: they took 34% of the
+# Taylor-Green vortex's run measured every step (docs/benchmark.md)
+GEOMETRY_EVERY = 10
 SNAPSHOT_FIELDS = ("velocity", "pressure", "free_surface", "normal", "curvature")
 
 BODY_FIELDS = {
@@ -463,6 +471,9 @@ def parse(text, path="<scene>"):
         sections["output"]["directory"] = os.path.join("out", sections["scene"]["name"])
     if sections["output"]["every"] is None:
         sections["output"]["every"] = sections["scene"]["end_time"] / 50
+    if sections["output"]["geometry_every"] is None:  # the surface energy is in every row's
+        sections["output"]["geometry_every"] = (  # energy budget, where it takes part
+            1 if sections["fluid"]["surface_tension"] > 0 else GEOMETRY_EVERY)
     frozen = {name: MappingProxyType(values) for name, values in sections.items()}
     return Scene(path=path, bodies=tuple(bodies), walls=tuple(walls), boundaries=tuple(boundaries),
                  **frozen)

@@ -65,6 +65,8 @@ class Simulation:
         self.particle_counts = dict.fromkeys(PARTICLE_COUNTS, 0)  # in this run
         self.dissipated = float(meta.get("dissipated_energy", 0.0))  # int Phi dt so far
         self.invariants = Invariants()
+        self.geometry_every = scene.output["geometry_every"]
+        self.geometry = None  # the last row's Delaunay columns (volume, surface energy)
         self.accuracy = Accuracy()
         g = scene.fluid["gravity"]
         self._energy_terms = dict(gravity=np.array(g) if any(g) else None,
@@ -139,7 +141,10 @@ class Simulation:
 
     def _row(self, dt, info, wall):
         row = measure(self.comm, self.state, self.stepper.views.current(self.state),
-                      self.physics, dissipation=info.dissipation, dt=dt, **self._energy_terms)
+                      self.physics, dissipation=info.dissipation, dt=dt,
+                      held=None if self._geometry_due() else self.geometry,
+                      **self._energy_terms)
+        self.geometry = {name: row[name] for name in ("volume", "surface_energy")}
         self.dissipated += dt * row["dissipation_rate"]
         row.update(step=self.state.step, time=self.state.time, dt=dt,
                    n_free_surface=info.n_free_surface,
@@ -155,6 +160,13 @@ class Simulation:
         self.invariants.update(row)
         self.accuracy.update(row)
         return row
+
+    def _geometry_due(self):
+        """Whether this row measures the Delaunay columns: every output.geometry_every steps,
+        at a run's first row, before each snapshot and at the end (the same on every rank)."""
+        return (self.geometry is None or self.state.step % self.geometry_every == 0
+                or self.state.time >= self.next_output - 1e-12
+                or self.state.time >= self.end_time - 1e-12 * self.end_time)
 
     def _progress(self, row, t_start):
         """One progress line (rank 0, unless quiet): step, time, dt, particles, pressure, speed,

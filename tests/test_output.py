@@ -13,7 +13,7 @@ import pytest
 from fpm_petsc.diagnostics import COLUMNS
 from fpm_petsc.simulation import Simulation
 
-from scenes import drop_scene
+from scenes import DISK, drop_scene
 
 SCENE = dict(end_time=0.05, extra="[output]\nevery = 0.02")
 CONTRACT = ("step, time, dt, n_fluid, n_free_surface, kinetic_energy, max_speed, mean_pressure, "
@@ -59,6 +59,42 @@ def test_a_run_writes_the_contracted_outputs(comm, tmp_path):
             assert np.array_equal(mesh.points, f["position"][()])
             for name in ("velocity", "pressure", "id", "curvature"):
                 assert np.array_equal(mesh.point_data[name], f[name][()])
+
+
+def _rows(comm, out, geometry_every):
+    """diagnostics.csv of an 11-step viscous drop stretched by u = x, v = -y (no surface
+    tension, one snapshot at t = 0.06) with the Delaunay measures every `geometry_every` steps,
+    on every rank."""
+    scene = drop_scene(end_time=0.11, fluid="viscosity = 0.1",
+                       body=DISK + '\nvelocity = ["x", "-y"]',
+                       extra=f"[output]\nevery = 0.06\ngeometry_every = {geometry_every}")
+    Simulation(comm, scene, output=out, quiet=True).run()
+    rows = None
+    if comm.rank == 0:
+        with open(os.path.join(out, "diagnostics.csv")) as f:
+            rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    return comm.bcast(rows, root=0)
+
+
+def test_the_volume_is_measured_at_its_cadence_and_held_in_between(comm, tmp_path):
+    """geometry_every = 4: measured at the first row, steps 4 and 8, the row before the snapshot
+    at t = 0.06 (step 6) and the last (11), equal there to the measure of every row; held
+    elsewhere. Without surface tension the default is 10."""
+    out = comm.bcast(str(tmp_path), root=0)
+    every = _rows(comm, os.path.join(out, "every"), 1)
+    sparse = _rows(comm, os.path.join(out, "sparse"), 4)
+    assert [r["step"] for r in every] == [r["step"] for r in sparse] == list(range(1, 12))
+    assert len({r["volume"] for r in every}) == 11  # the drop's volume moves every step
+    measured = {1, 4, 6, 8, 11}
+    for k, (full, held) in enumerate(zip(every, sparse)):
+        step = int(held["step"])
+        if step in measured:
+            assert held["volume"] == pytest.approx(full["volume"], rel=1e-12)
+        else:
+            assert held["volume"] == sparse[k - 1]["volume"]
+        assert held["kinetic_energy"] == pytest.approx(full["kinetic_energy"], rel=1e-12)
+    assert drop_scene(fluid="viscosity = 0.1").output["geometry_every"] == 10
+    assert drop_scene().output["geometry_every"] == 1  # surface tension: every row
 
 
 def test_plot_and_export_read_what_the_ranks_wrote(comm, tmp_path):
