@@ -10,6 +10,7 @@ from .kernels import get as kernels
 from .kernels.taylor import weight
 
 SURFACE_TOLERANCE = 0.25  # spacings a point may lie beyond a surface particle's tangent in fluid
+AHEAD = 0.5  # cos 60 degrees: a point within 60 degrees of a surface particle's normal is ahead
 
 
 def detect(x_local, rows, blocks, walls, wall_normal, radius, wall_margin=0.0,
@@ -40,8 +41,25 @@ def facing_particles(x_local, rows, normals, others_local, distance):
     for k, (i, found) in enumerate(zip(rows, near)):
         d = x_local[others[found]] - x_local[i]
         length = np.linalg.norm(d, axis=1)
-        facing[k] = ((d @ normals[k] > 0.5 * length) & (length > 0)).any()
+        facing[k] = ((d @ normals[k] > AHEAD * length) & (length > 0)).any()
     return facing
+
+
+def across_surface(x_local, rows, neighbours, fluid_local, surface_local, normal_local):
+    """True for each neighbour pair (rows[k], neighbours[k]) of fluid particles that a free
+    surface separates: one of them a surface particle and the other ahead of it, in the
+    60-degree cone around its outward normal, (x_j - x_i) . n_i > cos 60 |x_j - x_i|. Such a
+    pair lies across a gas gap (two drops before they touch): in one body nothing is ahead of a
+    surface particle."""
+    apart = np.zeros(len(rows), dtype=bool)
+    pairs = np.flatnonzero((surface_local[rows] | surface_local[neighbours])
+                           & fluid_local[rows] & fluid_local[neighbours])
+    i, j = rows[pairs], neighbours[pairs]
+    d = x_local[j] - x_local[i]
+    cone = AHEAD * np.linalg.norm(d, axis=1)
+    apart[pairs] = ((surface_local[i] & (np.einsum("ij,ij->i", d, normal_local[i]) > cone))
+                    | (surface_local[j] & (np.einsum("ij,ij->i", -d, normal_local[j]) > cone)))
+    return apart
 
 
 def beyond_surface(points, corners, surface, normals, tolerance):

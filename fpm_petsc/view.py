@@ -58,8 +58,11 @@ class LocalView:
         """The owned particles of the mask `inactive` leave the step: out of every neighbour
         list, not active (collective: exchanges the mask)."""
         self.active = ~inactive
-        keep = self.extend(self.active)[self.neighbours.idx]
-        self.neighbours = self.neighbours.subset(keep)
+        self.leave_out(~self.extend(self.active)[self.neighbours.idx])
+
+    def leave_out(self, pairs):
+        """Remove the neighbour entries marked in `pairs` (a mask over the lists' idx)."""
+        self.neighbours = self.neighbours.subset(~pairs)
         self._fluid_weights = self._fluid_fit = None  # of the old lists
 
     def count_neighbours(self, local_mask):

@@ -225,6 +225,22 @@ def test_unequal_drops_in_free_flight_keep_their_momentum(comm):
     assert np.abs(d["kinetic_energy"] / d["kinetic_energy"][0] - 1).max() < 1e-9
 
 
+def test_drops_closer_than_h_do_not_couple_across_the_gas(comm):
+    """The unequal drops 2 spacings apart (closer than h = 3.1 spacings) at +-4 m/s: no
+    neighbour pair joins the two drops across the gap on the first view, and for the 2 steps
+    that keep the gap above 1.6 spacings the kinetic energy is kept to 1e-9 (measured 9e-14;
+    0.58% with the stencils reaching across, surface.across_surface)."""
+    sim = Simulation(comm, _scene("collision_unequal"), quiet=True)
+    view, _, _ = sim.stepper.geometry(sim.state)
+    small = view.x[:, 0] > 0.0  # the drop of R = 0.5 (its left edge at x = 0.1)
+    rows = view.neighbours.rows()
+    assert global_all(comm, (small[rows] == small[view.neighbours.idx]).all())
+    view.destroy()
+    d = _rows(Simulation(comm, _scene("collision_unequal"), quiet=True), until=0.005)
+    assert len(d["time"]) == 3
+    assert np.abs(d["kinetic_energy"][:2] / d["kinetic_energy"][0] - 1).max() < 1e-9
+
+
 @pytest.mark.multirank
 def test_a_displaced_cloud_steps_alike_on_one_and_all_ranks(comm):
     """The drop with 10% of its particles displaced by half a spacing (cloud_displaced: merging

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..geometry import FLUID
 from ..parallel import global_count
-from ..surface import detect, facing_particles, moment_normals
+from ..surface import across_surface, detect, facing_particles, moment_normals
 from ..wls import DIRICHLET
 from .base import Part
 
@@ -48,7 +48,10 @@ class FreeSurface(Part):
         return 2 * self.beta * self.physics.h  # the test looks this far
 
     def shape(self, state, view):
-        """Flags and outward normals of the owned fluid particles on the free surface."""
+        """Flags and outward normals of the owned fluid particles on the free surface; the
+        neighbour pairs the surface separates leave the lists (surface.across_surface): without
+        that the stencils of two drops closer than h coupled them across the gas, and a
+        collision gained 4% of its energy before the drops touched (docs/design-notes.md)."""
         ph = self.physics
         fluid = state["kind"] == FLUID
         if state.step % self.detect_every == 0:
@@ -66,6 +69,9 @@ class FreeSurface(Part):
         state.arrays["free_surface"] = surface
         state.arrays["normal"] = np.where(surface[:, None], normals,
                                           np.where(fluid[:, None], 0.0, state["normal"]))
+        nbrs = view.neighbours
+        view.leave_out(across_surface(view.x, nbrs.rows(), nbrs.idx, view.fluid_l,
+                                      view.extend(surface), view.extend(state["normal"])))
 
     def _detection_groups(self, state, candidates, view):
         """(rows, blocking particles) of the empty-circle test: all candidates against all fluid,
