@@ -28,7 +28,7 @@ from fpm_petsc.effects import PARTS
 from fpm_petsc.io.results import read_diagnostics, read_snapshot, snapshot_paths
 from fpm_petsc.plotting import plot_particles
 from fpm_petsc.simulation import LOOP_STAGES
-from fpm_petsc.study.measures import parabola_fit
+from fpm_petsc.study.measures import parabola_fit, taylor_green_velocity
 from fpm_petsc.stepper import stage_order
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -213,8 +213,7 @@ def check(name, d, snaps, summary):
 def taylor_green_mode(x):
     """The vortex's velocity at t = 0 for U = 1: (-cos 2 pi x sin 2 pi y, sin 2 pi x cos 2 pi y);
     at time t it is this times exp(-8 pi^2 t / Re)."""
-    c, s = np.cos(2 * np.pi * x), np.sin(2 * np.pi * x)
-    return np.stack([-c[:, 0] * s[:, 1], s[:, 0] * c[:, 1]], axis=1)
+    return taylor_green_velocity(x, 0.0, 0.0, 1.0, 1.0)
 
 
 def taylor_green_errors(snap):

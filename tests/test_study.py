@@ -320,6 +320,25 @@ def test_hydrostatic_tank_pressure_against_rho_g_depth(comm, tmp_path):
     assert _measure("hydrostatic", fake, scene).error == pytest.approx(0.05)
 
 
+def test_taylor_green_measure_against_the_decaying_vortex(tmp_path):
+    """The exact vortex at t = 0.5 (nu = 0.01, U = 2, the box [1, 3)^2) measures 0; the same
+    speeds 1% too fast measure 1%; a box not periodic in both directions is refused."""
+    scene = parse(open(os.path.join(ROOT, "cases", "taylor_green.toml")).read().replace(
+        "min = [0.0, 0.0]\nmax = [1.0, 1.0]", "min = [1.0, 1.0]\nmax = [3.0, 3.0]"))
+    rng = np.random.default_rng(3)
+    x = 1.0 + 2.0 * rng.random((400, 2))
+    k = np.pi  # 2 pi / L, L = 2
+    decay = 2.0 * np.exp(-2 * k * k * 0.01 * 0.5)
+    u = decay * np.stack([-np.cos(k * (x[:, 0] - 1)) * np.sin(k * (x[:, 1] - 1)),
+                          np.sin(k * (x[:, 0] - 1)) * np.cos(k * (x[:, 1] - 1))], axis=1)
+    for name, factor, expected in (("exact", 1.0, 0.0), ("fast", 1.01, 0.01)):
+        _snapshot(str(tmp_path / name), 0, 0.5, x, np.zeros(400), velocity=factor * u)
+        error = _measure("taylor_green", str(tmp_path / name), scene, {"speed": 2.0}).error
+        assert error == pytest.approx(expected, abs=1e-12)
+    assert "periodic in x and y" in MEASURES["taylor_green"].needs(
+        parse(drop_text()), {"speed": 1.0})
+
+
 def test_poisson_measure_is_the_manufactured_problems_error_and_converges(comm, tmp_path):
     out = comm.bcast(str(tmp_path), root=0)
     errors = []

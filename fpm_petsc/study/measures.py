@@ -358,11 +358,50 @@ def self_reference(run, options):
                                f"{int(common.sum())} rows (scale {scale:.4g})")
 
 
-def _always(settings, options):
-    """Any variant suits."""
+def taylor_green_velocity(x, t, nu, period, speed):
+    """The decaying Taylor-Green vortex in a periodic square of side L: u = -U e^(-8 pi^2 nu t /
+    L^2) cos(2 pi x / L) sin(2 pi y / L), v = U e^(...) sin(2 pi x / L) cos(2 pi y / L)."""
+    k = 2.0 * np.pi / period
+    c, s = np.cos(k * x), np.sin(k * x)
+    decay = speed * math.exp(-2.0 * k * k * nu * t)
+    return decay * np.stack([-c[:, 0] * s[:, 1], s[:, 0] * c[:, 1]], axis=1)
+
+
+def taylor_green(run, options):
+    """sum_i |v_i - v_e(x_i)| / sum_i |v_e(x_i)| at the last snapshot: the relative L1 error of
+    the velocity (the Euclidean norm of the vector difference) against the decaying vortex,
+    nu = mu / rho, L the periodic box's side, U = options["speed"]."""
+    scene = run.settings
+    paths = snapshot_paths(run.directory)
+    if not paths:
+        raise MeasureError("no snapshot")
+    snap = read_snapshot(paths[-1])
+    fluid = snap["kind"] == FLUID
+    x, v = snap["position"][fluid, :2], snap["velocity"][fluid, :2]
+    lo, hi = scene.domain["min"], scene.domain["max"]
+    exact = taylor_green_velocity(x - np.array(lo), snap["time"], scene.fluid["viscosity"]
+                                  / scene.fluid["density"], hi[0] - lo[0], options["speed"])
+    speed = np.linalg.norm(exact, axis=1)
+    error = float(np.linalg.norm(v - exact, axis=1).sum() / speed.sum())
+    return Result(error, f"relative L1 velocity error {100 * error:.3f}% at t = "
+                         f"{snap['time']:.4g} ({int(fluid.sum())} particles)")
+
+
+def _taylor_green_needs(scene, options):
+    """A square box periodic in x and y whose snapshots hold the velocity."""
+    domain = scene.domain
+    if sorted(domain["periodic"] or ()) != ["x", "y"]:
+        return "needs a domain periodic in x and y"
+    if not math.isclose(domain["max"][0] - domain["min"][0], domain["max"][1] - domain["min"][1]):
+        return "needs a square periodic box"
+    if "velocity" not in scene.output["fields"]:
+        return "needs \"velocity\" in output.fields (it reads the snapshots)"
     return None
 
 
+def _always(settings, options):
+    """Any variant suits."""
+    return None
 
 
 MEASURES = {m.name: m for m in (
@@ -386,6 +425,9 @@ MEASURES = {m.name: m for m in (
     Measure("poisson", poisson, _always,
             (Field("norm", "str", "max", choices=("max", "rms")),),
             help="the manufactured Poisson problem's error", target="problem"),
+    Measure("taylor_green", taylor_green, _taylor_green_needs,
+            (Field("speed", "float", 1.0, low=0.0, low_open=True, help="U, the vortex's speed"),),
+            help="relative L1 velocity error of the last snapshot against the decaying vortex"),
     Measure("self", self_reference, _always,
             (Field("series", "str", "mean_pressure", choices=COLUMNS,
                    help="a diagnostics.csv column"),
