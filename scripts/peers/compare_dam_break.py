@@ -20,11 +20,8 @@ import argparse
 import math
 import os
 import re
-import resource
 import shutil
-import subprocess
 import sys
-import time
 
 import numpy as np
 
@@ -33,6 +30,7 @@ ROOT = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 
 import pysph_runs  # noqa: E402
+from compare_taylor_green import timed_run  # noqa: E402
 
 SCENE = os.path.join(ROOT, "cases", "hard", "dam_water_h31.toml")
 END_TIME = 0.7
@@ -55,16 +53,7 @@ def fpm_petsc_run(max_dt, output):
     scene = os.path.join(output, "scene.toml")
     with open(scene, "w") as f:
         f.write(scene_text(max_dt))
-    command = [os.path.join(os.path.dirname(sys.executable), "fpm-petsc"), "run", scene,
-               "--output", output, "--quiet"]
-    if shutil.which("taskset"):
-        command = ["taskset", "-c", "0"] + command
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    subprocess.run(command, check=True)
-    wall = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    wall, cpu = timed_run(scene, output)
     d = np.genfromtxt(os.path.join(output, "diagnostics.csv"), delimiter=",", names=True)
     T = d["time"] * math.sqrt(2 * pysph_runs.G / pysph_runs.COLUMN_WIDTH)
     rms = pysph_runs.front_rms(list(T), list(d["front_x"] / pysph_runs.COLUMN_WIDTH))

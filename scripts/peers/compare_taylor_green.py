@@ -28,13 +28,9 @@ sys.path.insert(0, os.path.dirname(HERE))
 import pysph_runs  # noqa: E402
 
 
-def fpm_petsc_run(nx, output):
-    """(wall s, CPU s, snapshots) of cases/taylor_green.toml at nx across on one rank."""
-    import validate
-    from fpm_petsc.io.results import read_snapshot, snapshot_paths
-
-    shutil.rmtree(output, ignore_errors=True)
-    scene = validate.scene_path("taylor_green" if nx == 50 else f"taylor_green_{nx}", output)
+def timed_run(scene, output):
+    """(wall s, CPU s) of `fpm-petsc run SCENE --output OUTPUT` on one rank, pinned to core 0
+    (taskset where present); the peers' scripts time fpm-petsc with it."""
     command = [os.path.join(os.path.dirname(sys.executable), "fpm-petsc"), "run", scene,
                "--output", output, "--quiet"]
     if shutil.which("taskset"):
@@ -44,7 +40,17 @@ def fpm_petsc_run(nx, output):
     subprocess.run(command, check=True)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def fpm_petsc_run(nx, output):
+    """(wall s, CPU s, snapshots) of cases/taylor_green.toml at nx across on one rank."""
+    import validate
+    from fpm_petsc.io.results import read_snapshot, snapshot_paths
+
+    shutil.rmtree(output, ignore_errors=True)
+    scene = validate.scene_path("taylor_green" if nx == 50 else f"taylor_green_{nx}", output)
+    wall, cpu = timed_run(scene, output)
     snaps = [read_snapshot(p) for p in snapshot_paths(output)]
     return wall, cpu, snaps
 
