@@ -62,6 +62,8 @@ class LocalView:
 
     def leave_out(self, pairs):
         """Remove the neighbour entries marked in `pairs` (a mask over the lists' idx)."""
+        if not pairs.any():  # most steps: the lists and what derives from them stand
+            return
         self.neighbours = self.neighbours.subset(~pairs)
         self._fluid_weights = self._fluid_fit = None  # of the old lists
 
