@@ -1,5 +1,6 @@
 """Neighbour lists of the owned particles over owned + ghost particles."""
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -24,7 +25,11 @@ class Neighbours:
         return np.diff(self.ptr)
 
     def rows(self):
-        """The owned particle (row) of every entry of idx."""
+        """The owned particle (row) of every entry of idx (computed once)."""
+        return self._rows
+
+    @cached_property
+    def _rows(self):
         return np.repeat(np.arange(self.n_rows), self.counts())
 
     def count_marked(self, marked):

@@ -294,9 +294,9 @@ class Flow:
         self._v_div_l = None
 
     def fluid_mean(self, of):
-        """The weighted mean over each owned particle's fluid neighbours of the velocity
-        (`of` = "velocity") or of this step's increment v* - v ("increment"), computed once
-        (collective: every rank asks for the same)."""
+        """The weighted mean over each owned boundary particle's fluid neighbours of the
+        velocity (`of` = "velocity") or of this step's increment v* - v ("increment"), computed
+        once (0 on fluid particles; collective: every rank asks for the same)."""
         if of not in self._means:
             values = self.state["v"] if of == "velocity" else self.v_star - self.state["v"]
             self._means[of] = self.view.fluid_mean(self.view.extend(values), self.physics.h,

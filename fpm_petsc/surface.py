@@ -78,14 +78,17 @@ def beyond_surface(points, corners, surface, normals, tolerance):
     return (surface & (distance > tolerance)).any(axis=1)
 
 
-def moment_normals(x_local, neighbours, fluid_local, h, alpha=6.0):
+def moment_normals(x_local, neighbours, fluid_local, h, alpha=6.0, rows=None):
     """Unit vectors pointing away from the weighted mean of each owned particle's fluid
-    neighbours, n_i = -sum_j w_ij (x_j - x_i) / |...| (zero where that sum vanishes)."""
-    rows = neighbours.rows()
+    neighbours, n_i = -sum_j w_ij (x_j - x_i) / |...| (zero where that sum vanishes), of the
+    owned particles of the mask `rows` (all by default; zero elsewhere)."""
+    row_of = neighbours.rows()
     keep = fluid_local[neighbours.idx]
-    d = x_local[neighbours.idx[keep]] - x_local[rows[keep]]
+    if rows is not None:
+        keep &= rows[row_of]
+    d = x_local[neighbours.idx[keep]] - x_local[row_of[keep]]
     w = weight((d * d).sum(axis=1) / h ** 2, alpha)
-    m = -np.stack([np.bincount(rows[keep], weights=w * d[:, a], minlength=neighbours.n_rows)
+    m = -np.stack([np.bincount(row_of[keep], weights=w * d[:, a], minlength=neighbours.n_rows)
                    for a in range(x_local.shape[1])], axis=1)
     length = np.linalg.norm(m, axis=1)
     return np.where(length[:, None] > 0, m / np.maximum(length, 1e-300)[:, None], 0.0)

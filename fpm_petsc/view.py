@@ -10,7 +10,7 @@ from .geometry import FLUID
 from .kernels.taylor import weight
 from .neighbours import Neighbours, find_neighbours
 from .parallel import Halo
-from .wls import derivative_stencils, fit_values
+from . import wls
 
 
 @dataclass
@@ -72,21 +72,25 @@ class LocalView:
         return self.neighbours.count_marked(local_mask)
 
     def fluid_weights(self, h, alpha):
-        """(row, weight, row total) of the neighbour entries, the weight w(r) for fluid
-        neighbours and 0 for the others, computed once per view."""
+        """(row, neighbour, weight, row total) of the neighbour entries of the owned boundary
+        (not fluid) particles, the weight w(r) for fluid neighbours and 0 for the others,
+        computed once per view."""
         if self._fluid_weights is None:
             nbrs = self.neighbours
             rows = nbrs.rows()
-            d = self.x[nbrs.idx] - self.x[rows]
-            w = weight((d * d).sum(axis=1) / h ** 2, alpha) * self.fluid_l[nbrs.idx]
-            self._fluid_weights = (rows, w, np.bincount(rows, weights=w, minlength=nbrs.n_rows))
+            of_boundary = ~self.fluid_l[rows]
+            rows, idx = rows[of_boundary], nbrs.idx[of_boundary]
+            d = self.x[idx] - self.x[rows]
+            w = weight((d * d).sum(axis=1) / h ** 2, alpha) * self.fluid_l[idx]
+            self._fluid_weights = (rows, idx, w,
+                                   np.bincount(rows, weights=w, minlength=nbrs.n_rows))
         return self._fluid_weights
 
     def fluid_mean(self, values_l, h, alpha):
-        """The weighted mean sum_j w_ij v_j / sum_j w_ij of each owned particle's fluid
-        neighbours' local values (n_local, dim)."""
-        rows, w, total = self.fluid_weights(h, alpha)
-        idx = self.neighbours.idx
+        """The weighted mean sum_j w_ij v_j / sum_j w_ij of each owned boundary particle's
+        fluid neighbours' local values (n_local, dim); 0 on the fluid particles, which no
+        part asks for."""
+        rows, idx, w, total = self.fluid_weights(h, alpha)
         return np.stack([np.bincount(rows, weights=w * values_l[idx, a], minlength=len(total))
                          for a in range(values_l.shape[1])], axis=1) / \
             np.maximum(total, 1e-300)[:, None]
@@ -109,11 +113,10 @@ class LocalView:
             good = stencil_quality >= weak
             if others.any():  # the quality of the fluid part of the mixed neighbourhoods
                 mixed = self.fluid_neighbours(others)
-                quality = derivative_stencils(self.x, mixed, h, alpha=alpha,
-                                              eig_floor=-1.0).min_eig
+                quality = wls.stencil_quality(self.x, mixed, h, alpha=alpha)
                 good[others] = quality[others] >= weak
                 nbrs = self.fluid_neighbours()
-            self._fluid_fit = FluidFit(values=fit_values(self.x, nbrs, h, alpha=alpha),
+            self._fluid_fit = FluidFit(values=wls.fit_values(self.x, nbrs, h, alpha=alpha),
                                        good=good)
         return self._fluid_fit
 

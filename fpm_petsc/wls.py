@@ -92,6 +92,14 @@ def derivative_stencils(x_local, neighbours, h, alpha=DEFAULT_ALPHA, ids=None,
                               min_eig=min_eig)
 
 
+def stencil_quality(x_local, neighbours, h, alpha=DEFAULT_ALPHA, backend="compiled"):
+    """Each owned row's min_eig of derivative_stencils (the smallest eigenvalue of its
+    normalised moment matrix, sum_j w_j m_j m_j^T / sum_j w_j), without the operators."""
+    x_local = np.ascontiguousarray(x_local, dtype=np.float64)
+    return kernels(backend).wls_quality(x_local, neighbours.ptr, neighbours.idx,
+                                        neighbours.n_rows, float(h), float(alpha))
+
+
 def _check_neighbourhoods(x, neighbours, min_eig, eig_floor, ids, dim, checked):
     needed = 5 if dim == 2 else 9
     counts = neighbours.counts()

@@ -18,6 +18,8 @@ cdef extern from "fpm_kernels.h":
     int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                             const int64_t *idx, double h, double alpha, double eig_floor,
                             int all_second, double *const *data, double *min_eig) nogil
+    int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                        const int64_t *idx, double h, double alpha, double *min_eig) nogil
     int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x,
                          const int64_t *ptr, const int64_t *idx, const int8_t *role,
                          const double *normal, double radius, double wall_margin,
@@ -137,6 +139,24 @@ def wls_derivatives(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha,
                                   all_second, outputs, &e[0])
     _check(err)
     return data, min_eig
+
+
+def wls_quality(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha):
+    """Each row's smallest eigenvalue of the normalised moment matrix: the min_eig of
+    wls_derivatives, without the operators."""
+    cdef double[:, ::1] x = _points(points)
+    ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
+    min_eig = np.zeros(n_rows, dtype=np.float64)
+    if n_rows == 0:
+        return min_eig
+    cdef int64_t[::1] p = ptr
+    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef double[::1] e = min_eig
+    cdef int err
+    with nogil:
+        err = fpm_wls_quality(<int>x.shape[1], n_rows, &x[0, 0], &p[0], &j[0], h, alpha, &e[0])
+    _check(err)
+    return min_eig
 
 
 def operator_pattern(ptr, idx, Py_ssize_t n_rows):

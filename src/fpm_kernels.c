@@ -213,6 +213,114 @@ static double sym_pinv(int n, double *a, double *inv, double rel) {
     return emin;
 }
 
+/* Eigenvalues (ascending order not implied) of the symmetric n x n matrix a (destroyed):
+ * Householder reduction to a tridiagonal T = Q^T A Q, then the implicit QL iteration with
+ * Wilkinson shifts on T (eigenvalues only). A few hundred flops at n = 5, against the
+ * thousands of the Jacobi rotations of sym_eig, which also form the eigenvectors. */
+static void sym_eigenvalues(int n, double *a, double *ev) {
+    double e[FPM_MAX_UNKNOWNS];
+    for (int k = 0; k < n - 2; ++k) { /* zero column k below the sub-diagonal */
+        double s2 = 0.0;
+        for (int i = k + 1; i < n; ++i) s2 += a[i * n + k] * a[i * n + k];
+        const double x0 = a[(k + 1) * n + k];
+        ev[k] = a[k * n + k];
+        if (s2 - x0 * x0 <= 0.0) { e[k] = x0; continue; } /* already tridiagonal here */
+        const double alpha = -copysign(sqrt(s2), x0);
+        e[k] = alpha;
+        /* H = I - beta v v^T with v = x - alpha e_1; H B H = B - q v^T - v q^T with
+         * p = beta B v, q = p - (beta / 2) (v . p) v, on the trailing block B. */
+        double v[FPM_MAX_UNKNOWNS], p[FPM_MAX_UNKNOWNS];
+        for (int i = k + 1; i < n; ++i) v[i] = a[i * n + k];
+        v[k + 1] -= alpha;
+        const double beta = 1.0 / (s2 - x0 * alpha);
+        double vp = 0.0;
+        for (int i = k + 1; i < n; ++i) {
+            double acc = 0.0;
+            for (int j = k + 1; j < n; ++j) acc += a[i * n + j] * v[j];
+            p[i] = beta * acc;
+            vp += v[i] * p[i];
+        }
+        for (int i = k + 1; i < n; ++i) p[i] -= 0.5 * beta * vp * v[i];
+        for (int i = k + 1; i < n; ++i)
+            for (int j = k + 1; j < n; ++j) a[i * n + j] -= p[i] * v[j] + v[i] * p[j];
+    }
+    if (n >= 2) {
+        ev[n - 2] = a[(n - 2) * n + n - 2];
+        e[n - 2] = a[(n - 1) * n + n - 2];
+    }
+    ev[n - 1] = a[(n - 1) * n + n - 1];
+    e[n - 1] = 0.0;
+    /* Implicit QL on (ev, e): deflate from the top, one Givens sweep per shifted iteration. */
+    for (int l = 0; l < n; ++l) {
+        for (int iter = 0; iter < 60; ++iter) {
+            int m = l;
+            for (; m < n - 1; ++m)
+                if (fabs(e[m]) <= 2.2e-16 * (fabs(ev[m]) + fabs(ev[m + 1]))) break;
+            if (m == l) break;
+            double g = (ev[l + 1] - ev[l]) / (2.0 * e[l]);
+            double r = sqrt(g * g + 1.0);
+            g = ev[m] - ev[l] + e[l] / (g + copysign(r, g));
+            double s = 1.0, c = 1.0, shift = 0.0;
+            int i = m - 1, underflow = 0;
+            for (; i >= l; --i) {
+                const double f = s * e[i], b = c * e[i];
+                r = sqrt(f * f + g * g);
+                e[i + 1] = r;
+                if (r == 0.0) { ev[i + 1] -= shift; e[m] = 0.0; underflow = 1; break; }
+                s = f / r;
+                c = g / r;
+                g = ev[i + 1] - shift;
+                r = (ev[i] - g) * s + 2.0 * c * b;
+                shift = s * r;
+                ev[i + 1] = g + shift;
+                g = c * r - b;
+            }
+            if (underflow) continue;
+            ev[l] -= shift;
+            e[l] = g;
+            e[m] = 0.0;
+        }
+    }
+}
+
+/* Cholesky factor L (lower triangle of a, in place; 1 / L_jj in inv_diag) of the symmetric
+ * positive definite n x n matrix a; returns 0, or -1 where a is not numerically positive
+ * definite. */
+static int cholesky(int n, double *a, double *inv_diag) {
+    for (int j = 0; j < n; ++j) {
+        double djj = a[j * n + j];
+        for (int k = 0; k < j; ++k) djj -= a[j * n + k] * a[j * n + k];
+        if (!(djj > 1e-13 * fabs(a[j * n + j]) && djj > 0.0)) return -1;
+        const double ljj = sqrt(djj), inv = 1.0 / ljj;
+        a[j * n + j] = ljj;
+        inv_diag[j] = inv;
+        for (int i = j + 1; i < n; ++i) {
+            double s = a[i * n + j];
+            for (int k = 0; k < j; ++k) s -= a[i * n + k] * a[j * n + k];
+            a[i * n + j] = s * inv;
+        }
+    }
+    return 0;
+}
+
+/* Solves L L^T z = b in place for the n_rhs right-hand sides b[r][.] (rows of
+ * FPM_MAX_UNKNOWNS), L and inv_diag from cholesky; the sides advance together. */
+static void cholesky_solve(int n, const double *l, const double *inv_diag, int n_rhs,
+                           double (*b)[FPM_MAX_UNKNOWNS]) {
+    for (int i = 0; i < n; ++i)
+        for (int r = 0; r < n_rhs; ++r) {
+            double s = b[r][i];
+            for (int k = 0; k < i; ++k) s -= l[i * n + k] * b[r][k];
+            b[r][i] = s * inv_diag[i];
+        }
+    for (int i = n - 1; i >= 0; --i)
+        for (int r = 0; r < n_rhs; ++r) {
+            double s = b[r][i];
+            for (int k = i + 1; k < n; ++k) s -= l[k * n + i] * b[r][k];
+            b[r][i] = s * inv_diag[i];
+        }
+}
+
 /* Monomials of the scaled offset d: 2D dx, dy, dx^2/2, dx dy, dy^2/2; 3D the 9 analogues
  * (first derivatives, then xx, xy, xz, yy, yz, zz with 1/2 on the squares). */
 static int monomials(int dim, const double *d, double *m) {
@@ -239,27 +347,91 @@ static double offset_weight(int dim, const double *x, int64_t i, int64_t j, doub
     return r2 <= 1.0 ? exp(-alpha * r2) : 0.0;
 }
 
-/* Per-row scratch: the weights and monomials of a row's neighbours, computed once. */
+/* Per-row scratch: the weights of a row's neighbours, their monomials and the monomials
+ * times the weights, by column (monomial p of neighbour k at [p * cap + k]), so that the
+ * moment sums and the output coefficients are dot products and updates over contiguous k. */
 typedef struct {
     int64_t cap;
-    double *w, *m;
+    double *w, *m, *wm;
 } Scratch;
 
-static int scratch_reserve(Scratch *s, int64_t nk, int nm) {
+static int scratch_reserve(Scratch *s, int64_t nk) {
     if (nk <= s->cap) return FPM_OK;
-    int64_t cap = 2 * nk + 16;
-    double *w = realloc(s->w, (size_t)cap * sizeof(double));
-    if (w) s->w = w;
-    double *m = realloc(s->m, (size_t)(cap * (nm + 1)) * sizeof(double));
-    if (m) s->m = m;
-    if (!w || !m) return FPM_ERR_NOMEM;
-    s->cap = cap;
-    return FPM_OK;
+    const int64_t cap = 2 * nk + 16;
+    const size_t columns = (size_t)(cap * FPM_MAX_UNKNOWNS) * sizeof(double);
+    free(s->w); free(s->m); free(s->wm);
+    s->w = malloc((size_t)cap * sizeof(double));
+    s->m = malloc(columns);
+    s->wm = malloc(columns);
+    s->cap = s->w && s->m && s->wm ? cap : 0;
+    return s->cap ? FPM_OK : FPM_ERR_NOMEM;
 }
 
-static void scratch_free(Scratch *s) { free(s->w); free(s->m); }
+static void scratch_free(Scratch *s) { free(s->w); free(s->m); free(s->wm); }
 
 /* ------------------------------------------------------------- WLS stencils */
+
+#if defined(__GNUC__)
+#define FPM_INLINE static inline __attribute__((always_inline))
+#else
+#define FPM_INLINE static inline
+#endif
+
+/* The moment matrix a = sum_k w_k m_k m_k^T of row i (full, symmetric; nu x nu), with m_k the
+ * monomials of neighbour k's scaled offset, after a leading 1 where `value` is set (the fitted
+ * value as an unknown); the weights and monomials kept in s. Returns sum_k w_k. Inlined with
+ * constant sizes, so that the accumulation stays in registers. */
+FPM_INLINE double accumulate_moments(const int dim, const int nu, const int value,
+                                     const double *x, int64_t i, const int64_t *nbrs,
+                                     int64_t nk, double inv_h, double alpha, Scratch *s,
+                                     double *a) {
+    const int64_t cap = s->cap;
+    double wsum = 0.0;
+    for (int64_t k = 0; k < nk; ++k) {
+        double d[3], m[FPM_MAX_UNKNOWNS];
+        const double w = offset_weight(dim, x, i, nbrs[k], inv_h, alpha, d);
+        m[0] = 1.0;
+        monomials(dim, d, m + value);
+        for (int p = 0; p < nu; ++p) {
+            s->m[p * cap + k] = m[p];
+            s->wm[p * cap + k] = w * m[p];
+        }
+        s->w[k] = w;
+        wsum += w;
+    }
+    for (int p = 0; p < nu; ++p) {
+        double acc[FPM_MAX_UNKNOWNS] = {0};
+        const double *wm = s->wm + p * cap;
+        for (int64_t k = 0; k < nk; ++k)
+            for (int q = p; q < nu; ++q) acc[q] += wm[k] * s->m[q * cap + k];
+        for (int q = p; q < nu; ++q) a[p * nu + q] = a[q * nu + p] = acc[q];
+    }
+    return wsum;
+}
+
+/* The moment matrix of the derivative fit (no value unknown), normalised by sum_k w_k (where
+ * that is not 0); returns sum_k w_k. */
+static double moment_matrix(int dim, int nm, const double *x, int64_t i, const int64_t *nbrs,
+                            int64_t nk, double inv_h, double alpha, Scratch *s, double *a) {
+    const double wsum = dim == 2
+        ? accumulate_moments(2, 5, 0, x, i, nbrs, nk, inv_h, alpha, s, a)
+        : accumulate_moments(3, 9, 0, x, i, nbrs, nk, inv_h, alpha, s, a);
+    if (wsum > 0.0)
+        for (int p = 0; p < nm * nm; ++p) a[p] /= wsum;
+    return wsum;
+}
+
+/* Smallest and largest eigenvalues of the symmetric nm x nm matrix a (kept). */
+static void eigen_range(int nm, const double *a, double *emin, double *emax) {
+    double work[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS], ev[FPM_MAX_UNKNOWNS];
+    memcpy(work, a, sizeof(double) * (size_t)(nm * nm));
+    sym_eigenvalues(nm, work, ev);
+    *emin = *emax = ev[0];
+    for (int p = 1; p < nm; ++p) {
+        if (ev[p] < *emin) *emin = ev[p];
+        if (ev[p] > *emax) *emax = ev[p];
+    }
+}
 
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const int64_t *idx, double h, double alpha, double eig_floor,
@@ -278,50 +450,67 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
         if (dim == 2) { op[dim][2] = inv_h2; op[dim][4] = inv_h2; }
         else { op[dim][3] = inv_h2; op[dim][6] = inv_h2; op[dim][8] = inv_h2; }
     }
-    Scratch s = {0, NULL, NULL};
+    Scratch s = {0, NULL, NULL, NULL};
     for (int64_t i = 0; i < n_rows; ++i) {
         const int64_t k0 = ptr[i], nk = ptr[i + 1] - ptr[i];
-        if (scratch_reserve(&s, nk, nm)) return FPM_ERR_NOMEM;
-        double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS] = {0};
-        double inv[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
-        double d[3], wsum = 0.0;
-        for (int64_t k = 0; k < nk; ++k) {
-            double *m = s.m + k * nm;
-            double w = s.w[k] = offset_weight(dim, x, i, idx[k0 + k], inv_h, alpha, d);
-            monomials(dim, d, m);
-            wsum += w;
-            for (int p = 0; p < nm; ++p)
-                for (int q = p; q < nm; ++q) a[p * nm + q] += w * m[p] * m[q];
-        }
-        for (int p = 0; p < nm; ++p)
-            for (int q = 0; q < p; ++q) a[p * nm + q] = a[q * nm + p];
-        double emin = 0.0;
-        if (wsum > 0.0) {
-            for (int p = 0; p < nm * nm; ++p) a[p] /= wsum;
-            emin = sym_pinv(nm, a, inv, 1e-14);
-        }
+        if (scratch_reserve(&s, nk)) return FPM_ERR_NOMEM;
+        double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
+        const double wsum = moment_matrix(dim, nm, x, i, idx + k0, nk, inv_h, alpha, &s, a);
+        double emin = 0.0, emax = 0.0;
+        if (wsum > 0.0) eigen_range(nm, a, &emin, &emax);
         min_eig[i] = emin;
-        const int ok = wsum > 0.0 && emin > eig_floor;
-        /* g[o][.] = op[o] A^{-1}: the row that turns sum_k w_k m_k (f_k - f_i) into operator o. */
-        double g[FPM_MAX_UNKNOWNS][FPM_MAX_UNKNOWNS];
-        for (int o = 0; o < n_ops; ++o)
-            for (int q = 0; q < nm; ++q) {
-                double acc = 0.0;
-                for (int p = 0; p < nm; ++p) acc += op[o][p] * inv[p * nm + q];
-                g[o][q] = ok ? acc / wsum : 0.0;
-            }
-        double diag[FPM_MAX_UNKNOWNS] = {0};
-        for (int64_t k = 0; k < nk; ++k) {
-            const double *m = s.m + k * nm;
-            for (int o = 0; o < n_ops; ++o) {
-                double acc = 0.0;
-                for (int q = 0; q < nm; ++q) acc += g[o][q] * m[q];
-                acc *= s.w[k];
-                data[o][k0 + i + k] = acc;
-                diag[o] -= acc;
+        /* g[o][.] = op[o] A^{-1} / sum w: the row that turns sum_k w_k m_k (f_k - f_i) into
+         * operator o. A^{-1} op[o]^T by Cholesky where A is well conditioned (A symmetric),
+         * by the pseudo-inverse (eigenvalues below 1e-14 of the largest dropped) otherwise. */
+        double g[FPM_MAX_UNKNOWNS][FPM_MAX_UNKNOWNS] = {{0}};
+        if (wsum > 0.0 && emin > eig_floor) {
+            double l[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
+            memcpy(l, a, sizeof(double) * (size_t)(nm * nm));
+            double inv_diag[FPM_MAX_UNKNOWNS];
+            if (emin > 1e-12 * emax && cholesky(nm, l, inv_diag) == 0) {
+                const double inv_wsum = 1.0 / wsum;
+                for (int o = 0; o < n_ops; ++o)
+                    for (int q = 0; q < nm; ++q) g[o][q] = op[o][q] * inv_wsum;
+                cholesky_solve(nm, l, inv_diag, n_ops, g);
+            } else {
+                double inv[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
+                sym_pinv(nm, l, inv, 1e-14);
+                for (int o = 0; o < n_ops; ++o)
+                    for (int q = 0; q < nm; ++q) {
+                        double acc = 0.0;
+                        for (int p = 0; p < nm; ++p) acc += op[o][p] * inv[p * nm + q];
+                        g[o][q] = acc / wsum;
+                    }
             }
         }
-        for (int o = 0; o < n_ops; ++o) data[o][ptr[i + 1] + i] = diag[o];
+        /* c_ik = w_k g[o] . m_k for each operator o; the diagonal -sum_k c_ik. */
+        for (int o = 0; o < n_ops; ++o) {
+            double *c = data[o] + k0 + i, diag = 0.0;
+            for (int64_t k = 0; k < nk; ++k) c[k] = 0.0;
+            for (int q = 0; q < nm; ++q) {
+                const double gq = g[o][q], *wm = s.wm + q * s.cap;
+                for (int64_t k = 0; k < nk; ++k) c[k] += gq * wm[k];
+            }
+            for (int64_t k = 0; k < nk; ++k) diag -= c[k];
+            data[o][ptr[i + 1] + i] = diag;
+        }
+    }
+    scratch_free(&s);
+    return FPM_OK;
+}
+
+int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                    const int64_t *idx, double h, double alpha, double *min_eig) {
+    if (dim != 2 && dim != 3) return FPM_ERR_DIM;
+    const int nm = dim == 2 ? 5 : 9;
+    Scratch s = {0, NULL, NULL, NULL};
+    for (int64_t i = 0; i < n_rows; ++i) {
+        const int64_t nk = ptr[i + 1] - ptr[i];
+        if (scratch_reserve(&s, nk)) return FPM_ERR_NOMEM;
+        double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS], emax = 0.0;
+        min_eig[i] = 0.0;
+        if (moment_matrix(dim, nm, x, i, idx + ptr[i], nk, 1.0 / h, alpha, &s, a) > 0.0)
+            eigen_range(nm, a, &min_eig[i], &emax);
     }
     scratch_free(&s);
     return FPM_OK;
@@ -335,41 +524,13 @@ void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx
     }
 }
 
-/* Solves the symmetric positive definite n x n system a z = b by Cholesky (a destroyed);
- * returns 0, or -1 where a is not numerically positive definite. */
-static int spd_solve(int n, double *a, double *b) {
-    for (int j = 0; j < n; ++j) {
-        double djj = a[j * n + j];
-        for (int k = 0; k < j; ++k) djj -= a[j * n + k] * a[j * n + k];
-        if (!(djj > 1e-13 * fabs(a[j * n + j]) && djj > 0.0)) return -1;
-        double ljj = sqrt(djj);
-        a[j * n + j] = ljj;
-        for (int i = j + 1; i < n; ++i) {
-            double s = a[i * n + j];
-            for (int k = 0; k < j; ++k) s -= a[i * n + k] * a[j * n + k];
-            a[i * n + j] = s / ljj;
-        }
-    }
-    for (int i = 0; i < n; ++i) {
-        double s = b[i];
-        for (int k = 0; k < i; ++k) s -= a[i * n + k] * b[k];
-        b[i] = s / a[i * n + i];
-    }
-    for (int i = n - 1; i >= 0; --i) {
-        double s = b[i];
-        for (int k = i + 1; k < n; ++k) s -= a[k * n + i] * b[k];
-        b[i] = s / a[i * n + i];
-    }
-    return 0;
-}
-
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                     const int64_t *idx, double h, double alpha, const double *normal,
                     const int8_t *row_kind, double *coef, double *c_lap, double *c_neu) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nu = dim == 2 ? 6 : 10; /* value + derivatives */
     const double inv_h = 1.0 / h;
-    Scratch s = {0, NULL, NULL};
+    Scratch s = {0, NULL, NULL, NULL};
     for (int64_t i = 0; i < n_rows; ++i) {
         const int64_t k0 = ptr[i], nk = ptr[i + 1] - ptr[i];
         c_lap[i] = 0.0;
@@ -378,18 +539,11 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
             for (int64_t k = 0; k < nk; ++k) coef[k0 + k] = 0.0;
             continue;
         }
-        if (scratch_reserve(&s, nk, nu)) return FPM_ERR_NOMEM;
-        double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS] = {0};
+        if (scratch_reserve(&s, nk)) return FPM_ERR_NOMEM;
+        double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
         double inv[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
-        double d[3];
-        for (int64_t k = 0; k < nk; ++k) {
-            double *m = s.m + k * nu;
-            double w = s.w[k] = offset_weight(dim, x, i, idx[k0 + k], inv_h, alpha, d);
-            m[0] = 1.0;
-            monomials(dim, d, m + 1);
-            for (int p = 0; p < nu; ++p)
-                for (int q = p; q < nu; ++q) a[p * nu + q] += w * m[p] * m[q];
-        }
+        if (dim == 2) accumulate_moments(2, 6, 1, x, i, idx + k0, nk, inv_h, alpha, &s, a);
+        else accumulate_moments(3, 10, 1, x, i, idx + k0, nk, inv_h, alpha, &s, a);
         /* Laplacian row: the second-derivative unknowns on the diagonal of the Hessian. */
         double lap[FPM_MAX_UNKNOWNS] = {0};
         if (row_kind[i] == 3) { /* a plain fit: no constraint row */ }
@@ -406,8 +560,14 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
          * symmetric). Cholesky where A is safely definite, the pseudo-inverse otherwise. */
         double copy[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
         memcpy(copy, a, sizeof(double) * (size_t)(nu * nu));
-        for (int q = 0; q < nu; ++q) inv[q] = q == 0;
-        if (spd_solve(nu, copy, inv)) sym_pinv(nu, a, inv, 1e-13);
+        double z[1][FPM_MAX_UNKNOWNS], inv_diag[FPM_MAX_UNKNOWNS];
+        for (int q = 0; q < nu; ++q) z[0][q] = q == 0;
+        if (cholesky(nu, copy, inv_diag) == 0) {
+            cholesky_solve(nu, copy, inv_diag, 1, z);
+            memcpy(inv, z[0], sizeof(double) * (size_t)nu);
+        } else {
+            sym_pinv(nu, a, inv, 1e-13);
+        }
         double cl = 0.0, cn = 0.0;
         for (int q = 0; q < nu; ++q) {
             cl += inv[q] * lap[q];
@@ -415,11 +575,11 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
         }
         c_lap[i] = cl;
         c_neu[i] = cn;
-        for (int64_t k = 0; k < nk; ++k) {
-            const double *m = s.m + k * nu;
-            double acc = 0.0;
-            for (int q = 0; q < nu; ++q) acc += inv[q] * m[q];
-            coef[k0 + k] = s.w[k] * acc;
+        double *c = coef + k0;
+        for (int64_t k = 0; k < nk; ++k) c[k] = 0.0;
+        for (int q = 0; q < nu; ++q) {
+            const double z = inv[q], *wm = s.wm + q * s.cap;
+            for (int64_t k = 0; k < nk; ++k) c[k] += z * wm[k];
         }
     }
     scratch_free(&s);

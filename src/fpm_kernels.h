@@ -42,6 +42,10 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
                         const int64_t *idx, double h, double alpha, double eig_floor,
                         int all_second, double *const *data, double *min_eig);
 
+/* min_eig of fpm_wls_derivatives alone (the neighbourhoods' quality), no operators. */
+int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                    const int64_t *idx, double h, double alpha, double *min_eig);
+
 /* The column indices of the derivative operators' CSR layout (each row's neighbours, then the
  * row itself): cols[k + i] = idx[k], cols[ptr[i + 1] + i] = i. */
 void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,

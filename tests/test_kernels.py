@@ -37,14 +37,33 @@ def test_neighbours_of_an_empty_cloud():
     assert ptr.tolist() == [0, 0, 0, 0]
 
 
+def _with_degenerate_rows(x, h):
+    """x with a row of nearly collinear points (offsets across the line of 1e-6 h) and an
+    exactly collinear one added far from it: their moment matrices are singular or nearly so."""
+    dim = x.shape[1]
+    k = np.arange(12)[:, None] * 0.2 * h
+    line = np.zeros((12, dim))
+    line[:, :1] = 3.0 + k
+    line[:, 1] = 3.0 + 1e-6 * h * (np.arange(12) % 3)
+    exact = line.copy()
+    exact[:, 1] = 5.0
+    return np.concatenate([x, line, exact])
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_compiled_derivative_stencils_match_reference(dim):
-    x = _cloud(dim)
+    """Also where the moment matrix is singular or nearly so (those rows get no operators)."""
     h = 0.12 if dim == 2 else 0.3
+    x = _with_degenerate_rows(_cloud(dim), h)
     ptr, idx = compiled.neighbours(x, len(x), h)
+    quality = compiled.wls_quality(x, ptr, idx, len(x), h, 6.0)
+    np.testing.assert_allclose(quality, reference.wls_quality(x, ptr, idx, len(x), h, 6.0),
+                               rtol=1e-8, atol=1e-13)
+    assert quality[-12:].max() < 1e-13 < quality[:-24].min()
     for all_second in (False, True):
         c_data, c_eig = compiled.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7, all_second)
         r_data, r_eig = reference.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7, all_second)
+        np.testing.assert_array_equal(c_eig, quality)
         n_ops = (dim + 1, 5 if dim == 2 else 9)[all_second]
         assert len(c_data) == len(r_data) == n_ops
         assert c_data[0].shape == r_data[0].shape == (len(idx) + len(x),)

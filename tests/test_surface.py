@@ -116,6 +116,11 @@ def test_moment_normals_point_out_of_the_fluid():
     outward = x[ring] / np.linalg.norm(x[ring], axis=1)[:, None]
     # Within 32 degrees on a jittered cloud; the circle fit refines them where curvature is needed.
     assert np.min(np.einsum("ij,ij->i", n[ring], outward)) > 0.85
+    only = np.zeros(len(x), bool)
+    only[ring] = True
+    n_ring = moment_normals(x, nbrs, np.ones(len(x), bool), 3 * dx, rows=only)
+    np.testing.assert_array_equal(n_ring[ring], n[ring])
+    assert not n_ring[~only].any()
 
 
 def _two_drops(gap):

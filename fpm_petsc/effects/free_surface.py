@@ -65,7 +65,8 @@ class FreeSurface(Part):
                            wall_margin=WALL_MARGIN * ph.spacing)
             surface[rows[flags]] = True
         surface |= self._still_apart(state, view, surface)
-        normals = moment_normals(view.x, view.neighbours, view.fluid_l, ph.h, ph.alpha)
+        normals = moment_normals(view.x, view.neighbours, view.fluid_l, ph.h, ph.alpha,
+                                 rows=surface)
         state.arrays["free_surface"] = surface
         state.arrays["normal"] = np.where(surface[:, None], normals,
                                           np.where(fluid[:, None], 0.0, state["normal"]))

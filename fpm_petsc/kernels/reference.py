@@ -80,6 +80,11 @@ def wls_derivatives(points, ptr, idx, n_rows, h, alpha, eig_floor, all_second=Fa
     return list(data), min_eig
 
 
+def wls_quality(points, ptr, idx, n_rows, h, alpha):
+    """The min_eig of wls_derivatives alone."""
+    return wls_derivatives(points, ptr, idx, n_rows, h, alpha, np.inf)[1]
+
+
 def operator_pattern(ptr, idx, n_rows):
     """int32 column indices of the derivative operators' CSR layout: each row's neighbours,
     then the row itself."""
