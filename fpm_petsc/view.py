@@ -105,19 +105,20 @@ class LocalView:
         return nbrs.subset(keep)
 
     def fluid_fit(self, h, alpha, stencil_quality, weak):
-        """The FluidFit of this view (computed once): rows whose fluid neighbourhood's quality
-        (the stencils' min_eig where every neighbour is fluid) is below `weak` are not good."""
+        """The FluidFit of this view's owned fluid particles (computed once): rows whose fluid
+        neighbourhood's quality (the stencils' min_eig where every neighbour is fluid) is below
+        `weak` are not good, and only the good rows are fitted."""
         if self._fluid_fit is None:
-            nbrs = self.neighbours
-            others = self.count_neighbours(~self.fluid_l) > 0
-            good = stencil_quality >= weak
-            if others.any():  # the quality of the fluid part of the mixed neighbourhoods
-                mixed = self.fluid_neighbours(others)
-                quality = wls.stencil_quality(self.x, mixed, h, alpha=alpha)
-                good[others] = quality[others] >= weak
-                nbrs = self.fluid_neighbours()
-            self._fluid_fit = FluidFit(values=wls.fit_values(self.x, nbrs, h, alpha=alpha),
-                                       good=good)
+            fluid = self.fluid_l[:self.n_owned]
+            good = fluid & (stencil_quality >= weak)
+            mixed = fluid & (self.count_neighbours(~self.fluid_l) > 0)
+            if mixed.any():  # the quality of the fluid part of the mixed neighbourhoods
+                quality = wls.stencil_quality(self.x, self.fluid_neighbours(mixed), h,
+                                              alpha=alpha)
+                good[mixed] = quality[mixed] >= weak
+            values = wls.fit_values(self.x, self.fluid_neighbours(good), h, alpha=alpha,
+                                    rows=good)
+            self._fluid_fit = FluidFit(values=values, good=good)
         return self._fluid_fit
 
     def triangles(self):
@@ -135,9 +136,9 @@ class LocalView:
 
 @dataclass(frozen=True)
 class FluidFit:
-    """The second-order WLS fit of each owned particle's value through its fluid neighbours:
-    values (n_owned x n_local, wls.fit_values) and good (rows whose fluid neighbourhood's
-    moment matrix is not weak)."""
+    """The second-order WLS fit of each owned fluid particle's value through its fluid
+    neighbours: values (n_owned x n_local, wls.fit_values; zero rows where not good) and good
+    (the fluid rows whose fluid neighbourhood's moment matrix is not weak)."""
 
     values: object
     good: np.ndarray

@@ -156,12 +156,16 @@ def poisson_rows(x_local, neighbours, h, row_kind, normal, alpha=DEFAULT_ALPHA,
     return PoissonRows(coupling=coupling, c_lap=c_lap, c_neu=c_neu, row_kind=row_kind, h=float(h))
 
 
-def fit_values(x_local, neighbours, h, alpha=DEFAULT_ALPHA, backend="compiled"):
+def fit_values(x_local, neighbours, h, alpha=DEFAULT_ALPHA, rows=None, backend="compiled"):
     """The operator R (n_owned x n_local) of the centre value of the weighted second-order fit
     through the neighbours alone, f_i ~ (R f)_i = sum_j r_ij f_j (f_i itself left out; exact
-    for quadratic fields where the neighbourhood is not degenerate)."""
+    for quadratic fields where the neighbourhood is not degenerate), on the owned rows of the
+    mask `rows` (all by default; zero rows elsewhere)."""
     n = neighbours.n_rows
     dim = np.asarray(x_local).shape[1]
-    rows = poisson_rows(x_local, neighbours, h, np.full(n, FIT, dtype=np.int8),
-                        np.zeros((n, dim)), alpha=alpha, backend=backend)
-    return rows.coupling
+    kind = np.full(n, FIT, dtype=np.int8)
+    if rows is not None:
+        kind[~rows] = DIRICHLET  # skipped by the kernel: no coefficients
+    fit = poisson_rows(x_local, neighbours, h, kind, np.zeros((n, dim)), alpha=alpha,
+                       backend=backend)
+    return fit.coupling

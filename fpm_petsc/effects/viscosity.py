@@ -11,7 +11,6 @@ The joint normal matrix is A = diag(M, M) + s s^T (M the moment matrix of the ro
 row), so A^{-1} follows from M^{-1} by Sherman-Morrison, for all surface rows at once.
 """
 import numpy as np
-import scipy.sparse as sp
 
 from ..geometry import FLUID
 from ..kernels.taylor import monomials, weight
@@ -95,22 +94,22 @@ def normal_strain(grad, n):
     return sum(n[:, a] * (grad[a] * n).sum(axis=1) for a in range(len(grad)))
 
 
-def surface_laplacians(laplacian, x_local, neighbours, rows, normals, h, alpha):
-    """(L_uu, L_uv, L_vu, L_vv): operators in the CSR layout of `laplacian` (each row's
-    neighbours, then its diagonal) with Lap u = L_uu u + L_uv v and Lap v = L_vu u + L_vv v;
-    the listed surface rows come from the joint fit, the others are laplacian's (uu, vv) or
-    zero (uv, vu)."""
+def surface_laplacians(x_local, neighbours, rows, normals, h, alpha):
+    """(owner, neighbour, c_uu, c_uv, c_vu, c_vv) of the joint fit on the listed surface rows:
+    per neighbour entry of those rows (owner: its position in `rows`; neighbour: its local
+    index), Lap u_i = sum c_uu (u_j - u_i) + c_uv (v_j - v_i) and Lap v_i = sum c_vu (u_j - u_i)
+    + c_vv (v_j - v_i), with the tangential stress t . (grad v + grad v^T) . n = 0 fitted
+    jointly (docs/method.md)."""
     ptr, idx = neighbours.ptr, neighbours.idx
     rows = np.asarray(rows, dtype=np.int64)
     counts = ptr[rows + 1] - ptr[rows]
-    entry = np.concatenate([np.arange(ptr[i], ptr[i + 1]) for i in rows]) if len(rows) else \
-        np.zeros(0, np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     owner = np.repeat(np.arange(len(rows)), counts)  # position in `rows` of each entry
+    entry = ptr[rows][owner] + np.arange(counts.sum()) - starts[owner]
     row_of = rows[owner]
     d = (x_local[idx[entry]] - x_local[row_of]) / h
     w = weight((d * d).sum(axis=1), alpha)
     m = monomials(d)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     moments = np.add.reduceat(w[:, None, None] * m[:, :, None] * m[:, None, :], starts, axis=0)
     m_inv = np.linalg.pinv(moments, rcond=1e-13)
     t = np.stack([-normals[:, 1], normals[:, 0]], axis=1)
@@ -126,28 +125,25 @@ def surface_laplacians(laplacian, x_local, neighbours, rows, normals, h, alpha):
     # A^{-1} e for the Laplacians of u and of v: B^{-1} e - q (q . e) / (1 + s . q).
     r_u = np.concatenate([lap, zeros], axis=1) - q * ((q[:, :5] @ _LAP) / denominator)[:, None]
     r_v = np.concatenate([zeros, lap], axis=1) - q * ((q[:, 5:] @ _LAP) / denominator)[:, None]
-    position = entry + row_of  # where each entry sits in the operators' layout
-    diagonal = ptr[rows + 1] + rows
-    out = []
-    for r, block, base in ((r_u, slice(0, 5), laplacian), (r_u, slice(5, 10), None),
-                           (r_v, slice(0, 5), None), (r_v, slice(5, 10), laplacian)):
-        data = base.data.copy() if base is not None else np.zeros_like(laplacian.data)
-        c = w * np.einsum("ea,ea->e", m, r[owner, block]) / h ** 2
-        data[position] = c
-        data[diagonal] = -np.bincount(owner, weights=c, minlength=len(rows))
-        out.append(sp.csr_matrix((data, laplacian.indices, laplacian.indptr),
-                                 shape=laplacian.shape))
-    return tuple(out)
+    coefficients = [w * np.einsum("ea,ea->e", m, r[owner, block]) / h ** 2
+                    for r, block in ((r_u, slice(0, 5)), (r_u, slice(5, 10)),
+                                     (r_v, slice(0, 5)), (r_v, slice(5, 10)))]
+    return (owner, idx[entry], *coefficients)
 
 
 def viscous_laplacian(laplacian, x_local, neighbours, surface_rows, normals, h, alpha, v_local):
     """Lap v (n_owned, 2): the plain WLS Laplacian off the surface, the joint fit on it."""
+    lap = laplacian @ v_local
     if len(surface_rows) == 0:
-        return laplacian @ v_local
-    uu, uv, vu, vv = surface_laplacians(laplacian, x_local, neighbours, surface_rows, normals,
-                                        h, alpha)
-    return np.stack([uu @ v_local[:, 0] + uv @ v_local[:, 1],
-                     vu @ v_local[:, 0] + vv @ v_local[:, 1]], axis=1)
+        return lap
+    owner, j, uu, uv, vu, vv = surface_laplacians(x_local, neighbours, surface_rows, normals,
+                                                  h, alpha)
+    rows = np.asarray(surface_rows, dtype=np.int64)
+    du, dv = (v_local[j] - v_local[rows[owner]]).T
+    lap[rows] = np.stack([np.bincount(owner, weights=uu * du + uv * dv, minlength=len(rows)),
+                          np.bincount(owner, weights=vu * du + vv * dv, minlength=len(rows))],
+                         axis=1)
+    return lap
 
 
 def dissipation_share(state, density, rho):
