@@ -1,11 +1,7 @@
 /* Compiled kernels of fpm-petsc; see fpm_kernels.h for what each computes. */
 #include "fpm_kernels.h"
 
-#define _USE_MATH_DEFINES
 #include <math.h>
-#ifndef M_PI
-#define M_PI 3.14159265358979323846
-#endif
 #include <stdlib.h>
 #include <string.h>
 
@@ -588,73 +584,84 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
 
 /* ------------------------------------------------------- free-surface test */
 
-typedef struct { double start, end; } Arc;
+/* Directions on the circle are compared by their pseudo-angle, the position along the
+ * diamond |x| + |y| = 1 in [0, 4): monotone in the angle, with one division and no trig. */
+#define TURN 4.0
 
-static int arc_less(const void *a, const void *b) {
-    double d = ((const Arc *)a)->start - ((const Arc *)b)->start;
-    return (d > 0) - (d < 0);
+static double pseudo_angle(double x, double y) {
+    if (y >= 0.0) return x >= 0.0 ? y / (x + y) : 1.0 - x / (y - x);
+    return x < 0.0 ? 2.0 - y / (-x - y) : 3.0 + x / (x - y);
 }
 
-/* 1 when the arcs [start, end] (radians, start in [0, 2 pi), end > start) leave a gap. */
+typedef struct { double start, end; } Arc; /* pseudo-angles, start in [0, TURN), end > start */
+
+/* 1 when the arcs leave a gap on the circle. */
 static int arcs_leave_gap(Arc *arcs, int64_t n) {
-    const double two_pi = 2.0 * M_PI;
-    double reach = 0.0;
-    for (int64_t k = 0; k < n; ++k) {
-        if (arcs[k].end - arcs[k].start >= two_pi) return 0;
-        if (arcs[k].end > two_pi && arcs[k].end - two_pi > reach) reach = arcs[k].end - two_pi;
+    double reach = 0.0; /* covered from 0 on by arcs wrapping past TURN */
+    for (int64_t k = 0; k < n; ++k)
+        if (arcs[k].end > TURN && arcs[k].end - TURN > reach) reach = arcs[k].end - TURN;
+    for (int64_t k = 1; k < n; ++k) { /* insertion sort by start: a few dozen arcs */
+        const Arc a = arcs[k];
+        int64_t m = k;
+        for (; m > 0 && arcs[m - 1].start > a.start; --m) arcs[m] = arcs[m - 1];
+        arcs[m] = a;
     }
-    qsort(arcs, (size_t)n, sizeof(Arc), arc_less);
     for (int64_t k = 0; k < n; ++k) {
         if (arcs[k].start > reach) return 1;
         if (arcs[k].end > reach) reach = arcs[k].end;
-        if (reach >= two_pi) return 0;
+        if (reach >= TURN) return 0;
     }
-    return reach < two_pi;
+    return reach < TURN;
 }
 
 int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const int64_t *ptr,
                      const int64_t *idx, const int8_t *role, const double *normal,
                      double radius, double wall_margin, int8_t *flag) {
-    const double two_pi = 2.0 * M_PI;
     int64_t cap = 64;
     Arc *arcs = malloc((size_t)cap * sizeof(Arc));
     if (!arcs) return FPM_ERR_NOMEM;
     for (int64_t r = 0; r < n_rows; ++r) {
         const int64_t i = rows[r];
         int64_t n = 0;
-        for (int64_t k = ptr[r]; k < ptr[r + 1]; ++k) {
+        int covered = 0;
+        /* Each neighbour blocks the centres c = x_i + radius (cos t, sin t) with t within
+         * `half` of the direction u: cos(half) = ch, the arc's ends u turned by -half, +half. */
+        for (int64_t k = ptr[r]; k < ptr[r + 1] && !covered; ++k) {
             const int64_t j = idx[k];
-            double dx = x[2 * j] - x[2 * i], dy = x[2 * j + 1] - x[2 * i + 1];
-            double centre, half;
+            const double dx = x[2 * j] - x[2 * i], dy = x[2 * j + 1] - x[2 * i + 1];
+            double ux, uy, ch;
             if (role[j] == 1) { /* a blocking particle: circles through x_i that contain x_j */
-                double d = sqrt(dx * dx + dy * dy);
+                const double d = sqrt(dx * dx + dy * dy);
                 if (d >= 2.0 * radius || d <= 1e-12 * radius) continue;
-                centre = atan2(dy, dx);
-                half = acos(d / (2.0 * radius));
+                ux = dx / d;
+                uy = dy / d;
+                ch = d / (2.0 * radius);
             } else if (role[j] == 2) { /* a wall: circles centred beyond its tangent line moved
                                           * wall_margin into the fluid */
-                double nx = normal[2 * j], ny = normal[2 * j + 1];
-                double depth = dx * nx + dy * ny - wall_margin; /* x_i from the moved line */
+                ux = normal[2 * j];
+                uy = normal[2 * j + 1];
+                const double depth = dx * ux + dy * uy - wall_margin; /* x_i from that line */
                 if (depth >= radius) continue;
-                double c = depth / radius;
-                centre = atan2(ny, nx);
-                half = c <= -1.0 ? M_PI : acos(c);
+                ch = depth / radius;
+                if (ch <= -1.0) { covered = 1; break; } /* every centre is beyond it */
             } else {
                 continue;
             }
+            const double sh = sqrt(1.0 - ch * ch);
+            const double start = pseudo_angle(ux * ch + uy * sh, uy * ch - ux * sh);
+            double end = pseudo_angle(ux * ch - uy * sh, uy * ch + ux * sh);
+            if (end < start || (end == start && ch < 0.0)) end += TURN; /* past angle 0 */
             if (n == cap) {
                 cap *= 2;
                 Arc *grown = realloc(arcs, (size_t)cap * sizeof(Arc));
                 if (!grown) { free(arcs); return FPM_ERR_NOMEM; }
                 arcs = grown;
             }
-            double start = fmod(centre - half, two_pi);
-            if (start < 0) start += two_pi;
             arcs[n].start = start;
-            arcs[n].end = start + 2.0 * half;
+            arcs[n].end = end;
             ++n;
         }
-        flag[r] = (int8_t)arcs_leave_gap(arcs, n);
+        flag[r] = (int8_t)(!covered && arcs_leave_gap(arcs, n));
     }
     free(arcs);
     return FPM_OK;

@@ -95,6 +95,30 @@ def test_compiled_poisson_rows_match_reference():
     assert np.all(c[1][kind == FIT] == 0) and np.all(c[2][kind == FIT] == 0)
 
 
+@pytest.mark.parametrize("wall_margin", [0.0, 0.02])
+def test_compiled_free_surface_test_matches_reference(wall_margin):
+    """A jittered lattice of fluid in the unit square over a floor of wall particles (normals down: the fluid
+    is above), a hole in the middle: the same flags as the reference's angles, with surface
+    particles at the top, the hole's rim and the open sides, none at the bottom."""
+    rng = np.random.default_rng(3)
+    grid = (np.stack(np.meshgrid(np.arange(40), np.arange(40)), -1).reshape(-1, 2) + 0.5) / 40
+    fluid = grid + rng.uniform(-0.0025, 0.0025, grid.shape)  # spacing 0.025, jittered
+    fluid = fluid[np.hypot(*(fluid - 0.5).T) > 0.15]
+    floor = np.stack([np.linspace(-0.1, 1.1, 49), np.zeros(49)], axis=1)
+    x = np.concatenate([fluid, floor])
+    role = np.r_[np.ones(len(fluid), np.int8), np.full(len(floor), 2, np.int8)]
+    normal = np.tile([0.0, -1.0], (len(x), 1))
+    radius = 0.75 * 3 * 0.025
+    rows = np.arange(len(fluid))
+    ptr, idx = compiled.neighbours_of(x, x[rows], 2 * radius)
+    got = compiled.free_surface(x, rows, ptr, idx, role, normal, radius, wall_margin)
+    want = reference.free_surface(x, rows, ptr, idx, role, normal, radius, wall_margin)
+    np.testing.assert_array_equal(got, want)
+    flagged = fluid[got.astype(bool)]
+    assert flagged[:, 1].max() > 0.95 and (np.hypot(*(flagged - 0.5).T) < 0.2).sum() > 5
+    assert not ((fluid[:, 1] < 0.04) & (np.abs(fluid[:, 0] - 0.5) < 0.3) & got.astype(bool)).any()
+
+
 def test_compiled_gauss_seidel_sweep_matches_reference():
     x = _cloud(2)
     h = 0.12
