@@ -229,7 +229,7 @@ class Stepper:
         ops = derivative_stencils(view.x, view.neighbours, ph.h, alpha=ph.alpha, eig_floor=-1.0)
         weak = np.flatnonzero((ops.min_eig < ph.fallback_eigenvalue) & view.active)
         _linear_fallback(ops, view, weak, ph)
-        _zero_rows(ops, view.neighbours, np.flatnonzero(~view.active))
+        _zero_rows(ops, np.flatnonzero(~view.active))
         return ops, global_count(self.comm, len(weak))
 
     def _pressure(self, flow):
@@ -351,11 +351,16 @@ def _row_slices(neighbours, rows):
         yield i, slice(neighbours.ptr[i] + i, neighbours.ptr[i + 1] + i), neighbours.ptr[i + 1] + i
 
 
-def _zero_rows(ops, neighbours, rows):
-    for i, entries, diag in _row_slices(neighbours, rows):
-        for m in ops.gradient + [ops.laplacian]:
-            m.data[entries] = 0.0
-            m.data[diag] = 0.0
+def _zero_rows(ops, rows):
+    """Zero the operators' rows `rows` (their neighbour entries and diagonals)."""
+    if not len(rows):
+        return
+    layout = ops.laplacian.indptr  # every operator has the same CSR layout
+    marked = np.zeros(len(layout) - 1, dtype=bool)
+    marked[rows] = True
+    entries = np.repeat(marked, np.diff(layout))
+    for m in ops.gradient + [ops.laplacian]:
+        m.data[entries] = 0.0
 
 
 def _interpolation_rows(rows, view, weak, ph):

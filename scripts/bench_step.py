@@ -69,7 +69,10 @@ def scaled_scene(n, h_factor, directory):
 
 def _loop_step(sim):
     """One pass of the run's loop (Simulation.run) without snapshots and checkpoints, the loop's
-    own work timed in LOOP_STAGES; returns the StepInfo."""
+    own work timed in LOOP_STAGES; returns the StepInfo. The snapshot times pass as in a run
+    (none is written), so that the diagnostics measure their geometry at the run's cadence."""
+    while sim.state.time >= sim.next_output - 1e-12:
+        sim.next_output += sim.scene.output["every"]
     with sim.timers("time_step"):
         dt = sim.time_step()
         sim.health.check_dt(sim.state, dt)
