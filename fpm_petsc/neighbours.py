@@ -32,6 +32,15 @@ class Neighbours:
     def _rows(self):
         return np.repeat(np.arange(self.n_rows), self.counts())
 
+    def entries(self, rows):
+        """(entries, owner): the positions in idx of the neighbour entries of the owned
+        particles `rows` (indices), row after row, and the position in `rows` of each."""
+        rows = np.asarray(rows, dtype=np.int64)
+        counts = self.ptr[rows + 1] - self.ptr[rows]
+        owner = np.repeat(np.arange(len(rows)), counts)
+        starts = np.cumsum(counts) - counts
+        return self.ptr[rows][owner] + np.arange(counts.sum()) - starts[owner], owner
+
     def count_marked(self, marked):
         """How many neighbours of each owned particle are marked in the local mask `marked`."""
         return np.bincount(self.rows(), weights=marked[self.idx], minlength=self.n_rows)

@@ -18,7 +18,7 @@ import numpy as np
 
 from .diagnostics import VOLUME_EDGE
 from .geometry import FLUID
-from .kernels.taylor import linear_fit, weight
+from .kernels.taylor import linear_fits, weight
 from .parallel import (RCB, first_given, global_count, global_max, global_sum, migrate,
                        needs_rebalance)
 from .pressure import PoissonSystem
@@ -346,11 +346,6 @@ class _Views:
         self._view = None
 
 
-def _row_slices(neighbours, rows):
-    for i in rows:
-        yield i, slice(neighbours.ptr[i] + i, neighbours.ptr[i + 1] + i), neighbours.ptr[i + 1] + i
-
-
 def _zero_rows(ops, rows):
     """Zero the operators' rows `rows` (their neighbour entries and diagonals)."""
     if not len(rows):
@@ -373,16 +368,13 @@ def _interpolation_rows(rows, view, weak, ph):
     -2.2e6 Pa and the next step's speeds to 168 m/s."""
     nbrs = view.neighbours
     coupling = rows.coupling
-    for i in weak:
-        j = nbrs.idx[nbrs.ptr[i]:nbrs.ptr[i + 1]]
-        d = (view.x[j] - view.x[i]) / ph.h
-        fit = linear_fit(d, ph.alpha, ph.fallback_eigenvalue)
-        if fit is None:
-            w = weight((d * d).sum(axis=1), ph.alpha)
-            coef = w / max(w.sum(), 1e-300)
-        else:
-            coef = fit[0]
-        coupling.data[coupling.indptr[i]:coupling.indptr[i + 1]] = coef
+    entries, owner = nbrs.entries(weak)
+    j, i = nbrs.idx[entries], weak[owner]
+    d = (view.x[j] - view.x[i]) / ph.h
+    coef, ok = linear_fits(d, owner, len(weak), ph.alpha, ph.fallback_eigenvalue)
+    w = weight((d * d).sum(axis=1), ph.alpha)  # the weighted mean where there is no fit
+    mean = w / np.maximum(np.bincount(owner, weights=w, minlength=len(weak)), 1e-300)[owner]
+    coupling.data[entries] = np.where(ok[owner], coef[:, 0], mean)  # coupling's CSR is nbrs'
     rows.c_lap[weak] = 0.0
     rows.c_neu[weak] = 0.0
 
@@ -391,13 +383,16 @@ def _linear_fallback(ops, view, rows, ph):
     """Replace the rows' gradient by a weighted linear fit (none where even that is degenerate)
     and drop their Laplacian."""
     nbrs = view.neighbours
-    for i, entries, diag in _row_slices(nbrs, rows):
-        j = nbrs.idx[nbrs.ptr[i]:nbrs.ptr[i + 1]]
-        fit = linear_fit((view.x[j] - view.x[i]) / ph.h, ph.alpha, ph.fallback_eigenvalue,
-                         constant=False)
-        coef = np.zeros((len(j), 2)) if fit is None else fit.T / ph.h
-        for axis, m in enumerate(ops.gradient):
-            m.data[entries] = coef[:, axis]
-            m.data[diag] = -coef[:, axis].sum()
-        ops.laplacian.data[entries] = 0.0
-        ops.laplacian.data[diag] = 0.0
+    entries, owner = nbrs.entries(rows)
+    j, i = nbrs.idx[entries], rows[owner]
+    coef, _ = linear_fits((view.x[j] - view.x[i]) / ph.h, owner, len(rows), ph.alpha,
+                          ph.fallback_eigenvalue, constant=False)
+    coef /= ph.h
+    position = entries + i  # the operators' layout: each row's neighbours, then its diagonal
+    diagonal = nbrs.ptr[rows + 1] + rows
+    for axis, m in enumerate(ops.gradient):
+        m.data[position] = coef[:, axis]
+        m.data[diagonal] = -np.bincount(owner, weights=coef[:, axis], minlength=len(rows))
+    ops.laplacian.data[position] = 0.0
+    ops.laplacian.data[diagonal] = 0.0
+

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from fpm_petsc.kernels import compiled, reference
+from fpm_petsc.kernels.taylor import linear_fit, linear_fits
 from fpm_petsc.wls import DIRICHLET, FIT, INTERIOR, NEUMANN
 
 from clouds import random_points
@@ -195,3 +196,25 @@ def test_compiled_global_csr_matches_reference():
     assert np.array_equal(matrix, expected)
     assert np.all(np.diff(c[0]) == np.diff(ptr) + 1)
     assert all(np.all(np.diff(c[1][c[0][i]:c[0][i + 1]]) > 0) for i in range(450))  # sorted
+
+
+def test_linear_fits_reproduce_linear_fields_and_refuse_degenerate_rows():
+    """Batched linear fits: exact on a linear field where a row has a fit; a collinear
+    neighbourhood and a single neighbour get none (coefficients 0), as linear_fit says."""
+    rng = np.random.default_rng(4)
+    good = rng.uniform(-0.7, 0.7, (12, 2))
+    line = np.stack([np.linspace(-0.6, 0.6, 7), 0.5 * np.linspace(-0.6, 0.6, 7)], axis=1)
+    single = np.array([[0.3, 0.1]])
+    d = np.concatenate([good, line, single])
+    owner = np.repeat([0, 1, 2], [12, 7, 1])
+    f0, g = 2.0, np.array([0.5, -1.5])
+    for constant in (True, False):
+        coef, ok = linear_fits(d, owner, 3, 6.0, 1e-4, constant=constant)
+        assert ok.tolist() == [True, False, False]
+        assert not coef[owner > 0].any()
+        values = d[:12] @ g + (f0 if constant else 0.0)
+        fitted = coef[:12].T @ values
+        np.testing.assert_allclose(fitted, np.r_[f0, g] if constant else g, atol=1e-12)
+        one = linear_fit(good, 6.0, 1e-4, constant=constant)
+        np.testing.assert_allclose(one, coef[:12].T, rtol=1e-12)
+        assert linear_fit(line, 6.0, 1e-4, constant=constant) is None

@@ -100,12 +100,11 @@ def surface_laplacians(x_local, neighbours, rows, normals, h, alpha):
     index), Lap u_i = sum c_uu (u_j - u_i) + c_uv (v_j - v_i) and Lap v_i = sum c_vu (u_j - u_i)
     + c_vv (v_j - v_i), with the tangential stress t . (grad v + grad v^T) . n = 0 fitted
     jointly (docs/method.md)."""
-    ptr, idx = neighbours.ptr, neighbours.idx
     rows = np.asarray(rows, dtype=np.int64)
-    counts = ptr[rows + 1] - ptr[rows]
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    owner = np.repeat(np.arange(len(rows)), counts)  # position in `rows` of each entry
-    entry = ptr[rows][owner] + np.arange(counts.sum()) - starts[owner]
+    entry, owner = neighbours.entries(rows)  # owner: the position in `rows` of each entry
+    idx = neighbours.idx
+    counts = np.bincount(owner, minlength=len(rows))
+    starts = np.cumsum(counts) - counts
     row_of = rows[owner]
     d = (x_local[idx[entry]] - x_local[row_of]) / h
     w = weight((d * d).sum(axis=1), alpha)

@@ -20,18 +20,35 @@ def monomials(d):
                      dz * dz / 2], axis=1)
 
 
-def linear_fit(d, alpha, floor, constant=True):
-    """The weighted linear least-squares fit f(d) = f0 + g . d to values at the scaled offsets d
-    (k, dim) (g per unit scaled offset), weights w = weight(|d|^2), as the operator L (rows
-    [f0, g] with `constant`, [g] for a fit to differences f_j - f_0 without it): the fit is
-    L @ values. None where the normal matrix sum_j w_j m_j m_j^T / sum_j w_j (m_j = [1, d_j] or
-    d_j) has its smallest eigenvalue at or below `floor` (too few or collinear neighbours)."""
+def linear_fits(d, owner, n_rows, alpha, floor, constant=True):
+    """The weighted linear least-squares fits of n_rows rows at once: d (entries, dim) the scaled
+    offsets of the rows' neighbours, owner (entries,) the row of each. Row r fits
+    f(d) = f0 + g . d with weights w = weight(|d|^2); its operator L_r (rows [f0, g] with
+    `constant`, [g] for a fit to differences f_j - f_0 without it) maps the row's values to the
+    fit. Returns (coef, ok): coef (entries, terms) the columns of the rows' operators (entry e's
+    column of L_owner[e]), ok (n_rows,) where a row has a fit, i.e. enough neighbours and its
+    normal matrix sum_j w_j m_j m_j^T / sum_j w_j (m_j = [1, d_j] or d_j) a smallest eigenvalue
+    above `floor`; coef is 0 on the other rows."""
     w = weight((d * d).sum(axis=1), alpha)
     m = np.column_stack([np.ones(len(d)), d]) if constant else d
-    total = w.sum()
-    if len(d) < m.shape[1] or total <= 0:
-        return None
-    a = (m * w[:, None]).T @ m / total
-    if np.linalg.eigvalsh(a)[0] <= floor:
-        return None
-    return np.linalg.solve(a, (m * w[:, None]).T) / total
+    terms = m.shape[1]
+    total = np.bincount(owner, weights=w, minlength=n_rows).astype(np.float64)
+    outer = (w[:, None, None] * m[:, :, None] * m[:, None, :]).reshape(len(d), terms * terms)
+    a = np.stack([np.bincount(owner, weights=outer[:, c], minlength=n_rows)
+                  for c in range(terms * terms)], axis=1).reshape(n_rows, terms, terms)
+    a = a.astype(np.float64)  # bincount of no entries counts in integers
+    ok = (np.bincount(owner, minlength=n_rows) >= terms) & (total > 0)
+    a[ok] /= total[ok, None, None]
+    a[~ok] = np.eye(terms)
+    ok &= np.linalg.eigvalsh(a)[:, 0] > floor
+    a[~ok] = np.eye(terms)
+    scale = np.where(ok, 1.0 / np.where(ok, total, 1.0), 0.0)
+    coef = np.einsum("eij,ej->ei", np.linalg.inv(a)[owner], m) * (w * scale[owner])[:, None]
+    return coef, ok
+
+
+def linear_fit(d, alpha, floor, constant=True):
+    """linear_fits of one row: its operator L (terms, k) for the k scaled offsets d, or None
+    where it has no fit."""
+    coef, ok = linear_fits(d, np.zeros(len(d), dtype=np.int64), 1, alpha, floor, constant)
+    return coef.T if ok[0] else None

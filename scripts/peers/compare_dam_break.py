@@ -5,10 +5,11 @@ spacing 0.03 m on a lattice, about 2,200 fluid particles, to t = 0.7 s), each on
 (taskset -c 0 where present), one after the other in one run.
 
     .venv/bin/python scripts/peers/compare_dam_break.py [--output out/peers/dam_break]
-                                                        [--max-dt 1e-3 ...]
+                                                        [--variants 1e-3:1e-8 1e-2:1e-6 ...]
 
 fpm-petsc runs cases/hard/dam_water_h31.toml (h = 3.1 spacings) with end_time 0.7 and each
---max-dt given (time.max_dt; the CFL and viscous limits still apply); PySPH runs with
+variant MAX_DT:RTOL given (time.max_dt, the CFL and viscous limits still applying, and
+pressure.rtol; the scene's own are 1e-3 and 1e-8); PySPH runs with
 `--scheme wcsph --tf 0.7 --disable-output` for its time and once more with output for its front.
 Both fronts are compared with Martin & Moyce (1952) for T = t sqrt(2 g / a) <= 3 (a = 1 m) by
 the same interpolation (pysph_runs.front_rms); fpm-petsc's front is diagnostics.csv's front_x
@@ -36,23 +37,24 @@ SCENE = os.path.join(ROOT, "cases", "hard", "dam_water_h31.toml")
 END_TIME = 0.7
 
 
-def scene_text(max_dt):
-    """The metre-scale dam break to t = 0.7 with time.max_dt = max_dt, no snapshots but the
-    first and last."""
+def scene_text(max_dt, rtol):
+    """The metre-scale dam break to t = 0.7 with time.max_dt = max_dt and pressure.rtol = rtol,
+    no snapshots but the first and last."""
     with open(SCENE) as f:
         text = f.read()
     text = re.sub(r"(?m)^end_time = \S+", f"end_time = {END_TIME!r}", text)
     text = re.sub(r"(?m)^max_dt = \S+", f"max_dt = {max_dt!r}", text)
+    text = re.sub(r"(?m)^rtol = \S+", f"rtol = {rtol!r}", text)
     return re.sub(r"(?m)^every = \S+", f"every = {END_TIME!r}", text)
 
 
-def fpm_petsc_run(max_dt, output):
+def fpm_petsc_run(max_dt, rtol, output):
     """(wall s, CPU s, steps, fluid particles, front RMS) of one fpm-petsc run on one rank."""
     shutil.rmtree(output, ignore_errors=True)
     os.makedirs(output)
     scene = os.path.join(output, "scene.toml")
     with open(scene, "w") as f:
-        f.write(scene_text(max_dt))
+        f.write(scene_text(max_dt, rtol))
     wall, cpu = timed_run(scene, output)
     d = np.genfromtxt(os.path.join(output, "diagnostics.csv"), delimiter=",", names=True)
     T = d["time"] * math.sqrt(2 * pysph_runs.G / pysph_runs.COLUMN_WIDTH)
@@ -63,15 +65,17 @@ def fpm_petsc_run(max_dt, output):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--output", default="out/peers/dam_break")
-    parser.add_argument("--max-dt", type=float, nargs="+", default=[1e-3])
+    parser.add_argument("--variants", nargs="+", default=["1e-3:1e-8", "1e-2:1e-6"],
+                        help="MAX_DT:RTOL of each fpm-petsc run")
     args = parser.parse_args()
     os.makedirs(args.output, exist_ok=True)
     rows = []
-    for max_dt in args.max_dt:
+    for variant in args.variants:
+        max_dt, rtol = (float(v) for v in variant.split(":"))
         wall, cpu, steps, n, rms = fpm_petsc_run(
-            max_dt, os.path.join(args.output, f"fpm-petsc_dt{max_dt:g}"))
-        rows.append((f"fpm-petsc (h = 3.1 spacings, max_dt {max_dt:g} s, Krylov)", n, steps,
-                     wall, cpu, rms, None))
+            max_dt, rtol, os.path.join(args.output, f"fpm-petsc_dt{max_dt:g}_rtol{rtol:g}"))
+        rows.append((f"fpm-petsc (h = 3.1 spacings, max_dt {max_dt:g} s, rtol {rtol:g}, "
+                     "Krylov)", n, steps, wall, cpu, rms, None))
     if pysph_runs.installed():
         timed = pysph_runs.dam_break(scheme="wcsph", tf=END_TIME)
         fronts = pysph_runs.dam_break(scheme="wcsph", tf=END_TIME,
