@@ -6,6 +6,7 @@ spacing 0.03 m on a lattice, about 2,200 fluid particles, to t = 0.7 s), each on
 
     .venv/bin/python scripts/peers/compare_dam_break.py [--output out/peers/dam_break]
                                                         [--variants 1e-3:1e-8 1e-2:1e-6 ...]
+                                                        [--repeat 3]
 
 fpm-petsc runs cases/hard/dam_water_h31.toml (h = 3.1 spacings) with end_time 0.7 and each
 variant MAX_DT:RTOL given (time.max_dt, the CFL and viscous limits still applying, and
@@ -14,10 +15,17 @@ pressure.rtol; the scene's own are 1e-3 and 1e-8); PySPH runs with
 Both fronts are compared with Martin & Moyce (1952) for T = t sqrt(2 g / a) <= 3 (a = 1 m) by
 the same interpolation (pysph_runs.front_rms); fpm-petsc's front is diagnostics.csv's front_x
 (the fluid particles with at least 5 fluid neighbours), PySPH's the example's x.max() and the
-same bulk measure. Prints a markdown table and writes it to OUTPUT/comparison.md. PySPH must
+same bulk measure. PySPH's times are those of its solver loop (its set-up and one-time
+compilation left out); fpm-petsc's are given for the whole process and for its run loop (after
+reading the scene, seeding and the first stencils), and the ratio is of the run loops. With
+--repeat N the fpm-petsc variants and PySPH's timing run take turns N
+times (the development machine's speed wanders by 30% within minutes) and the table gives the
+median of each and the range of the ratio of each fpm-petsc run to the PySPH run of its round.
+Prints a markdown table and writes it to OUTPUT/comparison.md. PySPH must
 be installed first (scripts/peers/install_pysph.sh); without it only fpm-petsc runs.
 """
 import argparse
+import json
 import math
 import os
 import re
@@ -49,7 +57,9 @@ def scene_text(max_dt, rtol):
 
 
 def fpm_petsc_run(max_dt, rtol, output):
-    """(wall s, CPU s, steps, fluid particles, front RMS) of one fpm-petsc run on one rank."""
+    """(wall s, CPU s, steps, fluid particles, front RMS, loop s) of one fpm-petsc run on one
+    rank: the process's times and its run loop's wall time (summary.json: after the set-up,
+    like PySPH's "Run took")."""
     shutil.rmtree(output, ignore_errors=True)
     os.makedirs(output)
     scene = os.path.join(output, "scene.toml")
@@ -59,7 +69,9 @@ def fpm_petsc_run(max_dt, rtol, output):
     d = np.genfromtxt(os.path.join(output, "diagnostics.csv"), delimiter=",", names=True)
     T = d["time"] * math.sqrt(2 * pysph_runs.G / pysph_runs.COLUMN_WIDTH)
     rms = pysph_runs.front_rms(list(T), list(d["front_x"] / pysph_runs.COLUMN_WIDTH))
-    return wall, cpu, len(d), int(d["n_fluid"][0]), rms
+    with open(os.path.join(output, "summary.json")) as f:
+        loop = json.load(f)["wall_seconds"]
+    return wall, cpu, len(d), int(d["n_fluid"][0]), rms, loop
 
 
 def main():
@@ -67,31 +79,52 @@ def main():
     parser.add_argument("--output", default="out/peers/dam_break")
     parser.add_argument("--variants", nargs="+", default=["1e-3:1e-8", "1e-2:1e-6"],
                         help="MAX_DT:RTOL of each fpm-petsc run")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="rounds of all runs, timed in turn (medians reported)")
     args = parser.parse_args()
     os.makedirs(args.output, exist_ok=True)
+    variants = [tuple(float(v) for v in variant.split(":")) for variant in args.variants]
+    have_pysph = pysph_runs.installed()
+    if not have_pysph:
+        print("PySPH is not installed (scripts/peers/install_pysph.sh): fpm-petsc only")
+    runs = {variant: [] for variant in variants}  # (wall, cpu, steps, n, rms) per round
+    pysph = []  # the timing runs' results, per round
+    for _ in range(args.repeat):
+        for max_dt, rtol in variants:
+            runs[(max_dt, rtol)].append(fpm_petsc_run(
+                max_dt, rtol, os.path.join(args.output, f"fpm-petsc_dt{max_dt:g}_rtol{rtol:g}")))
+        if have_pysph:
+            pysph.append(pysph_runs.dam_break(scheme="wcsph", tf=END_TIME))
+    pysph_walls = [timed["wall_seconds"] for timed in pysph]
     rows = []
-    for variant in args.variants:
-        max_dt, rtol = (float(v) for v in variant.split(":"))
-        wall, cpu, steps, n, rms = fpm_petsc_run(
-            max_dt, rtol, os.path.join(args.output, f"fpm-petsc_dt{max_dt:g}_rtol{rtol:g}"))
+    for (max_dt, rtol), results in runs.items():
+        walls, loops = [r[0] for r in results], [r[5] for r in results]
+        ratios = [w / p for w, p in zip(loops, pysph_walls)]
         rows.append((f"fpm-petsc (h = 3.1 spacings, max_dt {max_dt:g} s, rtol {rtol:g}, "
-                     "Krylov)", n, steps, wall, cpu, rms, None))
-    if pysph_runs.installed():
-        timed = pysph_runs.dam_break(scheme="wcsph", tf=END_TIME)
+                     "Krylov)", results[0][3], results[0][2], walls, loops,
+                     float(np.median([r[1] for r in results])), results[0][4], None, ratios))
+    if have_pysph:
         fronts = pysph_runs.dam_break(scheme="wcsph", tf=END_TIME,
                                       output_dir=os.path.join(args.output, "pysph"))
-        rows.append(("PySPH 1.0b2 WCSPH (dam_break_2d)", timed["particles"], timed["steps"],
-                     timed["wall_seconds"], timed["cpu_seconds"], fronts["front_rms_bulk"],
-                     fronts["front_rms"]))
-    else:
-        print("PySPH is not installed (scripts/peers/install_pysph.sh): fpm-petsc only")
+        rows.append(("PySPH 1.0b2 WCSPH (dam_break_2d)", pysph[0]["particles"],
+                     pysph[0]["steps"], None, pysph_walls,
+                     float(np.median([timed["cpu_seconds"] for timed in pysph])),
+                     fronts["front_rms_bulk"], fronts["front_rms"], []))
     lines = [f"Dam break, water column 1 m x 2 m, spacing 0.03 m, to t = {END_TIME} s, one core "
-             "each:", "",
-             "| code | fluid particles | steps | wall s | CPU s | front RMS vs Martin & Moyce "
-             "(T <= 3), bulk front | the same, x.max() |", "| --- | --- | --- | --- | --- | --- | --- |"]
-    for name, n, steps, wall, cpu, bulk, extreme in rows:
-        lines.append(f"| {name} | {n} | {steps} | {wall:.1f} | {cpu:.1f} | "
-                     f"{'-' if bulk is None else f'{bulk:.3f}'} | "
+             f"each, {args.repeat} round(s) (medians; each round's in brackets):", "",
+             "| code | fluid particles | steps | process wall s | run loop wall s | CPU s "
+             "| run loop / PySPH's (each round) | front RMS vs Martin & Moyce (T <= 3), bulk "
+             "front | the same, x.max() |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+
+    def each(values):
+        return "-" if not values else \
+            f"{np.median(values):.1f} ({', '.join(f'{v:.1f}' for v in values)})"
+
+    for name, n, steps, walls, loops, cpu, bulk, extreme, ratios in rows:
+        ratio = ", ".join(f"{r:.2f}" for r in ratios) if ratios else "-"
+        lines.append(f"| {name} | {n} | {steps} | {each(walls)} | {each(loops)} | {cpu:.1f} | "
+                     f"{ratio} | {'-' if bulk is None else f'{bulk:.3f}'} | "
                      f"{'-' if extreme is None else f'{extreme:.3f}'} |")
     text = "\n".join(lines) + "\n"
     print(text)
