@@ -37,6 +37,8 @@ BAD = [
      "particles.smoothing_length: h = 0.15 is below 2.35 spacings"),
     (GOOD.replace("smoothing_length = 0.3", "smoothing_length = 0.23"),
      "particles.smoothing_length: h = 0.23 is below 2.35 spacings"),
+    (GOOD.replace("[fluid]", "[fluid]\nsurface_tension = 1.0") + "[time]\ncapillary_factor = 0.3\n",
+     "time.capillary_factor: 0.3 is above 0.2: the largest capillary step"),
     (GOOD.replace('shape = "box"', 'shape = "blob"'), "body[0].shape: must be one of"),
     (GOOD.replace("max = [1.0, 1.0]", "max = [0.0, 1.0]"), "body[0].max: must exceed min"),
     (GOOD.replace("[fluid]", "[fluid]\nviscosity = -1.0"), "fluid.viscosity: must be >= 0"),
