@@ -1,7 +1,9 @@
 """A run that goes wrong stops cleanly: the reason (step, time, particle) in summary.json, a
 loadable checkpoint of the last good step, no rank left waiting."""
+import dataclasses
 import json
 import os
+from types import MappingProxyType
 
 from fpm_petsc.io.checkpoint import read_checkpoint
 from fpm_petsc.scene import parse
@@ -28,8 +30,16 @@ max = [0.5, 0.5]
 [time]
 max_dt = 0.2
 cfl = 1.0
-capillary_factor = 20.0   # 100 times the stable capillary step
 """
+
+
+def unstable_scene():
+    """A drop whose capillary step is 100 times the stable one: scenes refuse such a factor
+    (scene.MAX_CAPILLARY_FACTOR), so it is set past the scene's check, as a run that diverges
+    for any reason would."""
+    scene = parse(UNSTABLE, "unstable.toml")
+    return dataclasses.replace(scene, time=MappingProxyType({**scene.time,
+                                                             "capillary_factor": 20.0}))
 
 
 RESTING = dict(name="resting", end_time=1000.0, extra="[output]\nevery = 1000.0")
@@ -37,7 +47,7 @@ RESTING = dict(name="resting", end_time=1000.0, extra="[output]\nevery = 1000.0"
 
 def test_a_diverging_run_stops_with_its_reason_and_a_checkpoint(comm, tmp_path):
     out = comm.bcast(str(tmp_path), root=0)
-    summary = Simulation(comm, parse(UNSTABLE, "unstable.toml"), output=out, quiet=True).run()
+    summary = Simulation(comm, unstable_scene(), output=out, quiet=True).run()
     assert summary["end"] != "completed"
     assert "at step" in summary["end"] and "particle" in summary["end"]
     if comm.rank == 0:
