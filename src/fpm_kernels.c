@@ -343,27 +343,26 @@ static double offset_weight(int dim, const double *x, int64_t i, int64_t j, doub
     return r2 <= 1.0 ? exp(-alpha * r2) : 0.0;
 }
 
-/* Per-row scratch: the weights of a row's neighbours, their monomials and the monomials
- * times the weights, by column (monomial p of neighbour k at [p * cap + k]), so that the
- * moment sums and the output coefficients are dot products and updates over contiguous k. */
+/* Per-row scratch: the monomials of a row's neighbours and the monomials times the weights,
+ * by column (monomial p of neighbour k at [p * cap + k]), so that the moment sums and the
+ * output coefficients are dot products and updates over contiguous k. */
 typedef struct {
     int64_t cap;
-    double *w, *m, *wm;
+    double *m, *wm;
 } Scratch;
 
 static int scratch_reserve(Scratch *s, int64_t nk) {
     if (nk <= s->cap) return FPM_OK;
     const int64_t cap = 2 * nk + 16;
     const size_t columns = (size_t)(cap * FPM_MAX_UNKNOWNS) * sizeof(double);
-    free(s->w); free(s->m); free(s->wm);
-    s->w = malloc((size_t)cap * sizeof(double));
+    free(s->m); free(s->wm);
     s->m = malloc(columns);
     s->wm = malloc(columns);
-    s->cap = s->w && s->m && s->wm ? cap : 0;
+    s->cap = s->m && s->wm ? cap : 0;
     return s->cap ? FPM_OK : FPM_ERR_NOMEM;
 }
 
-static void scratch_free(Scratch *s) { free(s->w); free(s->m); free(s->wm); }
+static void scratch_free(Scratch *s) { free(s->m); free(s->wm); }
 
 /* ------------------------------------------------------------- WLS stencils */
 
@@ -375,8 +374,8 @@ static void scratch_free(Scratch *s) { free(s->w); free(s->m); free(s->wm); }
 
 /* The moment matrix a = sum_k w_k m_k m_k^T of row i (full, symmetric; nu x nu), with m_k the
  * monomials of neighbour k's scaled offset, after a leading 1 where `value` is set (the fitted
- * value as an unknown); the weights and monomials kept in s. Returns sum_k w_k. Inlined with
- * constant sizes, so that the accumulation stays in registers. */
+ * value as an unknown); the monomials and weighted monomials kept in s. Returns sum_k w_k.
+ * Inlined with constant sizes, so that the accumulation stays in registers. */
 FPM_INLINE double accumulate_moments(const int dim, const int nu, const int value,
                                      const double *x, int64_t i, const int64_t *nbrs,
                                      int64_t nk, double inv_h, double alpha, Scratch *s,
@@ -392,7 +391,6 @@ FPM_INLINE double accumulate_moments(const int dim, const int nu, const int valu
             s->m[p * cap + k] = m[p];
             s->wm[p * cap + k] = w * m[p];
         }
-        s->w[k] = w;
         wsum += w;
     }
     for (int p = 0; p < nu; ++p) {
@@ -446,7 +444,7 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
         if (dim == 2) { op[dim][2] = inv_h2; op[dim][4] = inv_h2; }
         else { op[dim][3] = inv_h2; op[dim][6] = inv_h2; op[dim][8] = inv_h2; }
     }
-    Scratch s = {0, NULL, NULL, NULL};
+    Scratch s = {0, NULL, NULL};
     for (int64_t i = 0; i < n_rows; ++i) {
         const int64_t k0 = ptr[i], nk = ptr[i + 1] - ptr[i];
         if (scratch_reserve(&s, nk)) return FPM_ERR_NOMEM;
@@ -468,9 +466,9 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
                 for (int o = 0; o < n_ops; ++o)
                     for (int q = 0; q < nm; ++q) g[o][q] = op[o][q] * inv_wsum;
                 cholesky_solve(nm, l, inv_diag, n_ops, g);
-            } else {
+            } else { /* a, not l: a failed Cholesky leaves l half factorised */
                 double inv[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
-                sym_pinv(nm, l, inv, 1e-14);
+                sym_pinv(nm, a, inv, 1e-14);
                 for (int o = 0; o < n_ops; ++o)
                     for (int q = 0; q < nm; ++q) {
                         double acc = 0.0;
@@ -499,7 +497,7 @@ int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr
                     const int64_t *idx, double h, double alpha, double *min_eig) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nm = dim == 2 ? 5 : 9;
-    Scratch s = {0, NULL, NULL, NULL};
+    Scratch s = {0, NULL, NULL};
     for (int64_t i = 0; i < n_rows; ++i) {
         const int64_t nk = ptr[i + 1] - ptr[i];
         if (scratch_reserve(&s, nk)) return FPM_ERR_NOMEM;
@@ -526,7 +524,7 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nu = dim == 2 ? 6 : 10; /* value + derivatives */
     const double inv_h = 1.0 / h;
-    Scratch s = {0, NULL, NULL, NULL};
+    Scratch s = {0, NULL, NULL};
     for (int64_t i = 0; i < n_rows; ++i) {
         const int64_t k0 = ptr[i], nk = ptr[i + 1] - ptr[i];
         c_lap[i] = 0.0;
