@@ -28,7 +28,7 @@ from fpm_petsc.effects import PARTS
 from fpm_petsc.io.results import read_diagnostics, read_snapshot, snapshot_paths
 from fpm_petsc.plotting import plot_particles
 from fpm_petsc.simulation import LOOP_STAGES
-from fpm_petsc.study.measures import parabola_fit, taylor_green_velocity
+from fpm_petsc.study.measures import parabola_fit, taylor_green_error, taylor_green_velocity
 from fpm_petsc.stepper import stage_order
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -224,12 +224,11 @@ def taylor_green_errors(snap):
     speed magnitudes), and the least-squares amplitude sum v . m / sum m . m of the mode m."""
     fluid = snap["kind"] == 0
     x, v = snap["position"][fluid], snap["velocity"][fluid, :2]
-    mode = taylor_green_mode(x)
-    exact = mode * math.exp(-8 * math.pi ** 2 * snap["time"] / RE)
+    vector, exact = taylor_green_error(x, v, snap["time"], 1.0 / RE, 1.0, 1.0)
     speed = np.linalg.norm(exact, axis=1)
-    vector = np.linalg.norm(v - exact, axis=1).sum() / speed.sum()
     magnitude = np.abs(np.linalg.norm(v, axis=1) - speed).sum() / speed.sum()
-    return float(vector), float(magnitude), float((v * mode).sum() / (mode * mode).sum())
+    mode = taylor_green_mode(x)
+    return vector, float(magnitude), float((v * mode).sum() / (mode * mode).sum())
 
 
 def taylor_green_decay(snaps):

@@ -367,6 +367,15 @@ def taylor_green_velocity(x, t, nu, period, speed):
     return decay * np.stack([-c[:, 0] * s[:, 1], s[:, 0] * c[:, 1]], axis=1)
 
 
+def taylor_green_error(x, v, t, nu, period, speed):
+    """(error, exact): the relative L1 error sum_i |v_i - v_e(x_i)| / sum_i |v_e(x_i)| of the
+    velocities v at the positions x (the Euclidean norm of the vector difference) against the
+    decaying vortex v_e at time t, and v_e(x)."""
+    exact = taylor_green_velocity(x, t, nu, period, speed)
+    return float(np.linalg.norm(v - exact, axis=1).sum()
+                 / np.linalg.norm(exact, axis=1).sum()), exact
+
+
 def taylor_green(run, options):
     """sum_i |v_i - v_e(x_i)| / sum_i |v_e(x_i)| at the last snapshot: the relative L1 error of
     the velocity (the Euclidean norm of the vector difference) against the decaying vortex,
@@ -379,10 +388,9 @@ def taylor_green(run, options):
     fluid = snap["kind"] == FLUID
     x, v = snap["position"][fluid, :2], snap["velocity"][fluid, :2]
     lo, hi = scene.domain["min"], scene.domain["max"]
-    exact = taylor_green_velocity(x - np.array(lo), snap["time"], scene.fluid["viscosity"]
-                                  / scene.fluid["density"], hi[0] - lo[0], options["speed"])
-    speed = np.linalg.norm(exact, axis=1)
-    error = float(np.linalg.norm(v - exact, axis=1).sum() / speed.sum())
+    error, _ = taylor_green_error(x - np.array(lo), v, snap["time"],
+                                  scene.fluid["viscosity"] / scene.fluid["density"],
+                                  hi[0] - lo[0], options["speed"])
     return Result(error, f"relative L1 velocity error {100 * error:.3f}% at t = "
                          f"{snap['time']:.4g} ({int(fluid.sum())} particles)")
 
