@@ -395,4 +395,3 @@ def _linear_fallback(ops, view, rows, ph):
         m.data[diagonal] = -np.bincount(owner, weights=coef[:, axis], minlength=len(rows))
     ops.laplacian.data[position] = 0.0
     ops.laplacian.data[diagonal] = 0.0
-

@@ -6,11 +6,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
+from . import wls
 from .geometry import FLUID
 from .kernels.taylor import weight
 from .neighbours import Neighbours, find_neighbours
 from .parallel import Halo
-from . import wls
 
 
 @dataclass

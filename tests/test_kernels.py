@@ -98,9 +98,9 @@ def test_compiled_poisson_rows_match_reference():
 
 @pytest.mark.parametrize("wall_margin", [0.0, 0.02])
 def test_compiled_free_surface_test_matches_reference(wall_margin):
-    """A jittered lattice of fluid in the unit square over a floor of wall particles (normals down: the fluid
-    is above), a hole in the middle: the same flags as the reference's angles, with surface
-    particles at the top, the hole's rim and the open sides, none at the bottom."""
+    """A jittered lattice of fluid in the unit square over a floor of wall particles (normals
+    down: the fluid is above), a hole in the middle: the same flags as the reference's angles,
+    with surface particles at the top, the hole's rim and the open sides, none at the bottom."""
     rng = np.random.default_rng(3)
     grid = (np.stack(np.meshgrid(np.arange(40), np.arange(40)), -1).reshape(-1, 2) + 0.5) / 40
     fluid = grid + rng.uniform(-0.0025, 0.0025, grid.shape)  # spacing 0.025, jittered

@@ -31,6 +31,7 @@ import os
 import re
 import shutil
 import sys
+from collections import namedtuple
 
 import numpy as np
 
@@ -56,10 +57,13 @@ def scene_text(max_dt, rtol):
     return re.sub(r"(?m)^every = \S+", f"every = {END_TIME!r}", text)
 
 
+Run = namedtuple("Run", "wall cpu steps particles rms loop")
+
+
 def fpm_petsc_run(max_dt, rtol, output):
-    """(wall s, CPU s, steps, fluid particles, front RMS, loop s) of one fpm-petsc run on one
-    rank: the process's times and its run loop's wall time (summary.json: after the set-up,
-    like PySPH's "Run took")."""
+    """The Run of one fpm-petsc run on one rank: the process's wall and CPU seconds, the steps,
+    the fluid particles, the front RMS and the run loop's wall seconds (summary.json: after the
+    set-up, like PySPH's "Run took")."""
     shutil.rmtree(output, ignore_errors=True)
     os.makedirs(output)
     scene = os.path.join(output, "scene.toml")
@@ -71,7 +75,7 @@ def fpm_petsc_run(max_dt, rtol, output):
     rms = pysph_runs.front_rms(list(T), list(d["front_x"] / pysph_runs.COLUMN_WIDTH))
     with open(os.path.join(output, "summary.json")) as f:
         loop = json.load(f)["wall_seconds"]
-    return wall, cpu, len(d), int(d["n_fluid"][0]), rms, loop
+    return Run(wall, cpu, len(d), int(d["n_fluid"][0]), rms, loop)
 
 
 def main():
@@ -87,7 +91,7 @@ def main():
     have_pysph = pysph_runs.installed()
     if not have_pysph:
         print("PySPH is not installed (scripts/peers/install_pysph.sh): fpm-petsc only")
-    runs = {variant: [] for variant in variants}  # (wall, cpu, steps, n, rms) per round
+    runs = {variant: [] for variant in variants}  # a Run per round
     pysph = []  # the timing runs' results, per round
     for _ in range(args.repeat):
         for max_dt, rtol in variants:
@@ -98,11 +102,11 @@ def main():
     pysph_walls = [timed["wall_seconds"] for timed in pysph]
     rows = []
     for (max_dt, rtol), results in runs.items():
-        walls, loops = [r[0] for r in results], [r[5] for r in results]
+        walls, loops = [r.wall for r in results], [r.loop for r in results]
         ratios = [w / p for w, p in zip(loops, pysph_walls)]
         rows.append((f"fpm-petsc (h = 3.1 spacings, max_dt {max_dt:g} s, rtol {rtol:g}, "
-                     "Krylov)", results[0][3], results[0][2], walls, loops,
-                     float(np.median([r[1] for r in results])), results[0][4], None, ratios))
+                     "Krylov)", results[0].particles, results[0].steps, walls, loops,
+                     float(np.median([r.cpu for r in results])), results[0].rms, None, ratios))
     if have_pysph:
         fronts = pysph_runs.dam_break(scheme="wcsph", tf=END_TIME,
                                       output_dir=os.path.join(args.output, "pysph"))
