@@ -2,8 +2,11 @@
 
 The CPU seconds (time.process_time: this process's user + system time, all its threads) are
 what a benchmark on a shared machine compares: other processes inflate the wall seconds, not
-these."""
+these. A benchmark may also count, per stage, what meters read (parallel.traffic's counts) and
+what PETSc's log saw (its messages, their bytes, its reductions)."""
 import time
+
+import numpy as np
 
 from petsc4py import PETSc
 
@@ -12,12 +15,16 @@ from .parallel import largest_per_name
 
 class StageTimers:
     """`with timers("pressure"): ...` adds the block's wall seconds (this rank's) to its stage in
-    `seconds`, and its CPU seconds to `cpu_seconds`."""
+    `seconds`, and its CPU seconds to `cpu_seconds`; with a `meter` (a callable returning an
+    array of counts so far), the counts' growth over the block to `counted`."""
 
     def __init__(self):
         self.seconds = {}
         self.cpu_seconds = {}
+        self.counted = {}
+        self.meter = None
         self._petsc = {}
+        self._petsc_base = {}
 
     def __call__(self, name):
         return _Stage(self, name)
@@ -31,12 +38,26 @@ class StageTimers:
         return largest_per_name(comm, self.cpu_seconds)
 
     def reset(self):
-        """Forget the seconds counted so far (a benchmark's warm-up steps)."""
-        self.seconds, self.cpu_seconds = {}, {}
+        """Forget the seconds and counts so far (a benchmark's warm-up steps)."""
+        self.seconds, self.cpu_seconds, self.counted = {}, {}, {}
+        self._petsc_base = self.petsc_traffic()
 
-    def _log_stage(self, name):
+    def petsc_traffic(self):
+        """stage -> [messages, bytes, reductions] PETSc's log counted in it on this rank since the
+        last reset (messages and bytes sent and received alike, as PETSc counts them; zeros
+        unless PETSc.Log.begin() was called before the stages ran)."""
+        base = self._petsc_base
+        counts = {}
+        for name, (stage, event) in self._petsc.items():
+            info = event.getPerfInfo(stage=stage.id)
+            now = np.array([info["numMessages"], info["messageLength"], info["numReductions"]])
+            counts[name] = now - base.get(name, 0.0)
+        return counts
+
+    def _log(self, name):
+        """The PETSc log stage of `name`, and the event that spans it (to read its traffic)."""
         if name not in self._petsc:
-            self._petsc[name] = PETSc.Log.Stage(name)
+            self._petsc[name] = (PETSc.Log.Stage(name), PETSc.Log.Event(f"fpm {name}"))
         return self._petsc[name]
 
 
@@ -45,7 +66,10 @@ class _Stage:
         self.timers, self.name = timers, name
 
     def __enter__(self):
-        self.timers._log_stage(self.name).push()
+        stage, event = self.timers._log(self.name)
+        stage.push()
+        event.begin()
+        self.counts_start = self.timers.meter() if self.timers.meter else None
         self.start = time.perf_counter()
         self.cpu_start = time.process_time()
 
@@ -55,4 +79,9 @@ class _Stage:
             + time.perf_counter() - self.start
         timers.cpu_seconds[self.name] = timers.cpu_seconds.get(self.name, 0.0) \
             + time.process_time() - self.cpu_start
-        timers._log_stage(self.name).pop()
+        if self.counts_start is not None:
+            timers.counted[self.name] = timers.counted.get(self.name, 0.0) \
+                + timers.meter() - self.counts_start
+        stage, event = timers._log(self.name)
+        event.end()
+        stage.pop()

@@ -67,7 +67,7 @@ def scaled_scene(n, h_factor, directory):
     return parse(text, CASE)
 
 
-def _loop_step(sim):
+def loop_step(sim):
     """One pass of the run's loop (Simulation.run) without snapshots and checkpoints, the loop's
     own work timed in LOOP_STAGES; returns the StepInfo. The snapshot times pass as in a run
     (none is written), so that the diagnostics measure their geometry at the run's cadence."""
@@ -86,7 +86,7 @@ def _loop_step(sim):
     return info
 
 
-def _peak_rss_bytes():
+def peak_rss_bytes():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kilobytes
 
 
@@ -108,15 +108,15 @@ def worker(args):
     wall0, cpu0 = time.perf_counter(), time.process_time()
     sim = Simulation(comm, scene, output=directory, quiet=True)
     setup = (time.perf_counter() - wall0, time.process_time() - cpu0)
-    rss_setup = _peak_rss_bytes()
+    rss_setup = peak_rss_bytes()
     for _ in range(args.warmup):
-        _loop_step(sim)
+        loop_step(sim)
     sim.timers.reset()
     iterations, setups = [], []
     comm.Barrier()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     for _ in range(args.steps):
-        info = _loop_step(sim)
+        info = loop_step(sim)
         iterations.append(info.pressure_iterations)
         setups.append(getattr(sim.stepper.solver, "setups", None))
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
@@ -137,7 +137,7 @@ def worker(args):
         stages_cpu_s={k: v / args.steps for k, v in stage_cpu.items()},
         stages_cpu_sum_s={k: v / args.steps for k, v in stage_cpu_sum.items()},
         pressure_iterations=iterations, pressure_setups=setups,
-        peak_rss_bytes=comm.allreduce(_peak_rss_bytes()),
+        peak_rss_bytes=comm.allreduce(peak_rss_bytes()),
         peak_rss_setup_bytes=comm.allreduce(rss_setup), output=output,
         petsc=" ".join(args.petsc), time=sim.state.time)
     if comm.rank == 0:
@@ -166,23 +166,29 @@ def _snapshots(comm, sim, directory, count, prepare_directory):
 
 
 def _mpirun(ranks, n, args):
+    command = ["--particles", str(n), "--steps", str(args.steps), "--warmup", str(args.warmup),
+               "--snapshots", str(args.snapshots), "--h-factor", str(args.h_factor),
+               "--label", args.label]
+    if args.petsc:
+        command += ["--petsc", *args.petsc]
+    return worker_records(__file__, ranks, command, f"N {n:g}, {ranks} ranks")[0]
+
+
+def worker_records(script, ranks, arguments, what, mpirun_options=()):
+    """The RECORD lines (JSON) that `mpirun -n ranks script --worker arguments` prints; the
+    job's output is shown and the script stops where it fails or prints none."""
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1", OMP_NUM_THREADS="1",
                OPENBLAS_NUM_THREADS="1")
-    command = ["mpirun", "-n", str(ranks), "--oversubscribe", sys.executable, __file__,
-               "--worker", "--particles", str(n), "--steps", str(args.steps),
-               "--warmup", str(args.warmup), "--snapshots", str(args.snapshots),
-               "--h-factor", str(args.h_factor), "--label", args.label]
-    if args.petsc:
-        command += ["--petsc", *args.petsc]
+    command = ["mpirun", "-n", str(ranks), "--oversubscribe", *mpirun_options, sys.executable,
+               script, "--worker", *arguments]
     result = subprocess.run(command, stdout=subprocess.PIPE, text=True, env=env)
     records = [json.loads(line[7:]) for line in result.stdout.splitlines()
                if line.startswith("RECORD ")]
     if result.returncode or not records:
         sys.stdout.write(result.stdout)
-        raise SystemExit(f"bench_step job (N {n:g}, {ranks} ranks) failed "
-                         f"(exit {result.returncode})")
-    return records[0]
+        raise SystemExit(f"job ({what}) failed (exit {result.returncode})")
+    return records
 
 
 def stage_table(record):

@@ -1,0 +1,192 @@
+"""The model of docs/scaling.md, fitted to scripts/scaling.py's records: the wall seconds of a
+step on the slowest of P ranks with N particles,
+
+    T(N, P) = sum_s f_s + lambda * sum_s c_s * N / P             (compute)
+            + M(N, P) * alpha + B(N, P) / beta                   (point to point)
+            + R(N) * alpha_r * ceil(log2 P)                      (collectives)
+
+f_s + c_s n: the CPU seconds of stage s for n particles on one rank, fitted to the one-rank runs
+(f_s >= 0: what a step costs whatever its size, the interpreter's share; c_s per particle, the
+pressure's iterations' growth over the runs' sizes included); lambda: the busiest rank's fluid
+over the mean (the stages' work is the fluid's); M: the point-to-point messages a rank sends in a
+step, m0 + m1 log2 P fitted to the monitored runs (Open MPI's count: ours, PETSc's and hypre's),
+scaled by the pressure iterations; B = b_g * g, g = kappa sqrt(N / P) the ghosts of the busiest
+rank, b_g the bytes it sends per ghost; R: the collective operations per step (monitored).
+alpha, beta, alpha_r: this machine's measured latency and bandwidth for the check against its
+own 2-rank runs, a cluster's (assumed: CLUSTER) for the predictions."""
+import math
+
+import numpy as np
+
+CLUSTER = dict(alpha=2e-6, beta=10e9, alpha_r=2e-6)  # InfiniBand-class network (assumed)
+PREDICT_N = (1e6, 1e7, 1e8)
+PREDICT_P = (64, 1024)
+
+
+def _busiest(record, key):
+    return max(r[key] for r in record["per_rank"])
+
+
+def _iterations(record):
+    its = record["pressure_iterations"]
+    return sum(its) / len(its)
+
+
+def _power_fit(n, y):
+    """(a, e) of y = a n^e, least squares in logs; e = 0 from a single point."""
+    n, y = np.asarray(n, float), np.maximum(np.asarray(y, float), 1e-30)
+    if len(set(n)) < 2:
+        return float(np.exp(np.mean(np.log(y)))), 0.0
+    e, log_a = np.polyfit(np.log(n), np.log(y), 1)
+    return float(np.exp(log_a)), float(e)
+
+
+def _affine_fit(n, t):
+    """(f, c) >= 0 of t = f + c n, least squares relative to t (each run weighs alike)."""
+    from scipy.optimize import nnls
+
+    n, t = np.asarray(n, float), np.asarray(t, float)
+    weight = 1.0 / np.maximum(t, 1e-12)
+    (f, c), _ = nnls(np.stack([weight, weight * n], axis=1), weight * t)
+    return float(f), float(c)
+
+
+class Model:
+    """The fit of the model to the records (one-rank runs for c_s and the iterations, monitored
+    runs for M, B, R and lambda)."""
+
+    def __init__(self, records):
+        ones = sorted((r for r in records if r["ranks"] == 1), key=lambda r: r["particles"])
+        monitored = [r for r in records if r.get("monitored") and r["ranks"] > 1]
+        if not ones or not monitored:
+            raise SystemExit("the model needs one-rank runs and monitored runs on several ranks")
+        n = [r["particles"] for r in ones]
+        stages = sorted(set().union(*(r["per_rank"][0]["cpu_s"] for r in ones)))
+        self.compute = {s: _affine_fit(n, [r["per_rank"][0]["cpu_s"].get(s, 0.0) for r in ones])
+                        for s in stages}
+        self.iterations = _power_fit(n, [_iterations(r) for r in ones])
+        self.monitored = monitored
+        reference = max(r["particles"] for r in monitored)
+        at_reference = sorted((r for r in monitored if r["particles"] == reference),
+                              key=lambda r: r["ranks"])
+        self.reference_n = reference
+        self.reference_iterations = np.mean([_iterations(r) for r in at_reference])
+        logp = [math.log2(r["ranks"]) for r in at_reference]
+        messages = [max(m[0] for m in r["monitored"]) for r in at_reference]
+        self.messages = np.polyfit(logp, messages, 1)[::-1] if len(set(logp)) > 1 \
+            else np.array([messages[0], 0.0])
+        widest = at_reference[-1]
+        ghosts = [_busiest(r, "ghosts") for r in at_reference]
+        self.kappa = max(g / math.sqrt(r["particles"] / r["ranks"])
+                         for g, r in zip(ghosts, at_reference))
+        self.bytes_per_ghost = max(m[1] / max(q["ghosts"], 1)
+                                   for m, q in zip(widest["monitored"], widest["per_rank"]))
+        self.collectives = max(max(m[2] for m in r["monitored"]) for r in at_reference)
+        self.imbalance = max(_busiest(r, "fluid") / np.mean([q["fluid"] for q in r["per_rank"]])
+                             for r in at_reference)
+        self.widest_ranks = widest["ranks"]
+
+    def fixed_seconds(self):
+        """What a step costs each rank whatever its particles (sum of the f_s)."""
+        return sum(f for f, _ in self.compute.values())
+
+    def particle_seconds(self, n):
+        """One core's CPU seconds for the per-particle work of a step of n particles."""
+        return sum(c for _, c in self.compute.values()) * n
+
+    def terms(self, n, p, machine, imbalance=None):
+        """Seconds of a step on the slowest of p ranks: compute, messages, bytes, collectives."""
+        a, e = self.iterations
+        its = a * n ** e / self.reference_iterations  # iterations relative to the fit's runs
+        lam = (self.imbalance if imbalance is None else imbalance) if p > 1 else 1.0
+        compute = self.fixed_seconds() + lam * self.particle_seconds(n) / p
+        if p == 1:
+            return dict(compute=compute, messages=0.0, bytes=0.0, collectives=0.0)
+        messages = (self.messages[0] + self.messages[1] * math.log2(p)) * its
+        ghosts = self.kappa * math.sqrt(n / p)
+        return dict(compute=compute, messages=messages * machine["alpha"],
+                    bytes=self.bytes_per_ghost * ghosts / machine["beta"],
+                    collectives=self.collectives * its * machine["alpha_r"]
+                    * math.ceil(math.log2(p)))
+
+
+def _measured_two_ranks(records):
+    return sorted((r for r in records if r["ranks"] == 2 and not r.get("monitored")),
+                  key=lambda r: r["particles"])
+
+
+def report(records):
+    """docs/scaling.md's tables from the records (markdown)."""
+    model = Model(records)
+    lines = ["# Scaling model (scripts/scaling.py --model)", "",
+             "## Compute per stage (one rank): CPU s per step = f + c N", "",
+             "| stage | f (ms per step) | c (us per particle) | share at 1e6 |",
+             "| --- | --- | --- | --- |"]
+    total = model.fixed_seconds() + model.particle_seconds(1e6)
+    for s, (f, c) in sorted(model.compute.items(), key=lambda kv: -kv[1][1]):
+        share = 100 * (f + c * 1e6) / total
+        lines.append(f"| {s} | {1e3 * f:.2f} | {1e6 * c:.3f} | {share:.1f}% |")
+    lines.append(f"| **step** | **{1e3 * model.fixed_seconds():.1f}** | "
+                 f"**{1e6 * model.particle_seconds(1.0):.2f}** | 100% |")
+    a, e = model.iterations
+    lines += ["", f"Pressure iterations per step: {a:.3g} N^{e:+.3f} "
+              f"({a * 1e6 ** e:.1f} at 1e6, {a * 1e8 ** e:.1f} at 1e8).", "",
+              "## Communication (monitored runs: every MPI message, hypre's included)", "",
+              "| N | ranks | messages/step (busiest) | bytes/step (busiest) | collectives/step | "
+              "ghosts (busiest) | fluid max/mean | pressure its |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in sorted(model.monitored, key=lambda r: (r["particles"], r["ranks"])):
+        m = r["monitored"]
+        lines.append(f"| {r['particles']} | {r['ranks']} | {max(x[0] for x in m):.0f} | "
+                     f"{max(x[1] for x in m):.0f} | {max(x[2] for x in m):.0f} | "
+                     f"{_busiest(r, 'ghosts')} | "
+                     f"{_busiest(r, 'fluid') / np.mean([q['fluid'] for q in r['per_rank']]):.3f}"
+                     f" | {_iterations(r):.1f} |")
+    lines += ["", f"Fit at N = {model.reference_n}: messages per step M = "
+              f"{model.messages[0]:.0f} + {model.messages[1]:.0f} log2 P; ghosts of the busiest "
+              f"rank g = {model.kappa:.2f} sqrt(N/P); {model.bytes_per_ghost:.0f} bytes sent per "
+              f"ghost per step; R = {model.collectives:.0f} collectives per step; "
+              f"lambda = {model.imbalance:.3f} (at up to {model.widest_ranks} ranks).", ""]
+    lines += _check(model, records) + [""] + _predictions(model)
+    return "\n".join(lines) + "\n"
+
+
+def _check(model, records):
+    lines = ["## Check: the model against this machine's 2-rank runs", "",
+             "| N | measured s/step (slowest rank) | model s/step | model: compute, messages, "
+             "bytes, collectives | measured 1 -> 2 speed-up | model |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    ones = {r["particles"]: r for r in records if r["ranks"] == 1}
+    for r in _measured_two_ranks(records):
+        machine = dict(alpha=r["allreduce_latency_s"], beta=r["bandwidth_bytes_s"],
+                       alpha_r=r["allreduce_latency_s"])
+        lam = _busiest(r, "fluid") / np.mean([q["fluid"] for q in r["per_rank"]])
+        t = model.terms(r["particles"], 2, machine, imbalance=lam)
+        one = ones.get(r["particles"])
+        measured = max(q["step_wall_s"] for q in r["per_rank"])
+        speedup = f"{one['per_rank'][0]['step_wall_s'] / measured:.2f}" if one else "-"
+        predicted = sum(model.terms(r["particles"], 1, machine).values()) / sum(t.values())
+        lines.append(f"| {r['particles']} | {measured:.3f} | {sum(t.values()):.3f} | "
+                     + ", ".join(f"{v:.3f}" for v in t.values())
+                     + f" | {speedup} | {predicted:.2f} |")
+    return lines
+
+
+def _predictions(model):
+    lines = ["## Predictions on a cluster (alpha = "
+             f"{CLUSTER['alpha'] * 1e6:.0f} us, beta = {CLUSTER['beta'] / 1e9:.0f} GB/s, "
+             f"alpha_r = {CLUSTER['alpha_r'] * 1e6:.0f} us per level; assumed)", "",
+             "| N | ranks | particles/rank | s/step | compute | messages | bytes | collectives | "
+             "efficiency | limited by |", "| --- | --- | --- | --- | --- | --- | --- | --- | "
+             "--- | --- |"]
+    for n in PREDICT_N:
+        serial = sum(model.terms(n, 1, CLUSTER).values())
+        for p in PREDICT_P:
+            t = model.terms(n, p, CLUSTER)
+            total = sum(t.values())
+            comm = {k: v for k, v in t.items() if k != "compute"}
+            limit = max(comm, key=comm.get)
+            lines.append(f"| {n:.0e} | {p} | {n / p:.3g} | {total:.3f} | "
+                         + " | ".join(f"{v:.4f}" for v in t.values())
+                         + f" | {serial / (p * total):.2f} | {limit} |")
+    return lines

@@ -1,0 +1,60 @@
+"""The counts scripts/scaling.py reads: this rank's mpi4py calls (parallel.traffic.CountingComm)
+and, per stage, PETSc's messages and reductions (timers.StageTimers)."""
+import pickle
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from fpm_petsc.parallel import global_sum, migrate
+from fpm_petsc.parallel.traffic import CountingComm
+from fpm_petsc.timers import StageTimers
+
+pytestmark = pytest.mark.parallel
+
+
+def test_counting_comm_counts_collectives_messages_and_bytes(comm):
+    counting = CountingComm(comm)
+    others = comm.size - 1
+    assert global_sum(counting, np.ones(3)).tolist() == [comm.size] * 3  # one Allreduce
+    assert counting.counts == dict(collectives=1, messages=0, bytes=24 * others)
+    destination = np.arange(10) % comm.size
+    got = migrate(counting, destination, {"x": np.arange(10.0)})  # alltoall + one Alltoallv
+    assert len(got["x"]) == comm.size * int((destination == comm.rank).sum())
+    sent = 8 * int((destination != comm.rank).sum())
+    counts = np.bincount(destination, minlength=comm.size).tolist()
+    alltoall = sum(len(pickle.dumps(c, protocol=MPI.pickle.PROTOCOL))
+                   for r, c in enumerate(counts) if r != comm.rank)
+    assert counting.counts == dict(collectives=3, messages=0, bytes=24 * others + alltoall + sent)
+    if comm.size > 1:
+        peer = (comm.rank + 1) % comm.size
+        request = counting.isend({"a": 1}, dest=peer, tag=5)
+        counting.recv(source=(comm.rank - 1) % comm.size, tag=5)
+        request.wait()
+        assert counting.counts["messages"] == 1
+    # the same communicator underneath: PETSc takes it
+    vec = PETSc.Vec().createMPI((4, None), comm=counting)
+    assert vec.getSize() == 4 * comm.size
+    vec.destroy()
+
+
+def test_timers_count_per_stage(comm):
+    PETSc.Log.begin()
+    counting = CountingComm(comm)
+    timers = StageTimers()
+    timers.meter = counting.read
+    vec = PETSc.Vec().createMPI((4, None), comm=comm)
+    vec.set(1.0)
+    timers.reset()
+    with timers("norms"):
+        for _ in range(3):
+            vec.dot(vec)  # (a norm after set is cached: no reduction)
+        counting.allreduce(1)
+    with timers("quiet"):
+        vec.set(2.0)
+    vec.destroy()
+    counted, petsc = timers.counted, timers.petsc_traffic()
+    assert counted["norms"].tolist()[:2] == [1, 0] and counted["quiet"].tolist() == [0, 0, 0]
+    assert petsc["norms"][2] == (3 if comm.size > 1 else 0)  # reductions
+    assert petsc["quiet"].tolist() == [0, 0, 0]
