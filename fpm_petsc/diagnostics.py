@@ -24,15 +24,16 @@ reports how far it rose above it.
 import numpy as np
 
 from .geometry import FLUID
-from .parallel import global_count, global_max, global_min, global_sum
+from .parallel import global_maxima, global_sum
 from .surface import SURFACE_TOLERANCE, beyond_surface
 
 COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
            "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
            "y_min", "y_max", "front_x", "volume", "pressure_iterations", "pressure_residual",
            "fallback_rows", "particles_added", "particles_removed", "particles_entered",
-           "particles_left", "particles_clamped", "filter_damping", "potential_energy", "surface_energy", "dissipated_energy",
-           "total_energy", "divergence_max", "divergence_rms", "wall_seconds")
+           "particles_left", "particles_clamped", "filter_damping", "potential_energy",
+           "surface_energy", "dissipated_energy", "total_energy", "divergence_max",
+           "divergence_rms", "wall_seconds")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
 _EDGES = ((0, 1), (1, 2), (2, 0))
@@ -49,35 +50,43 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     measuring them (geometry: a Delaunay triangulation, a third of a step's cost)."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
-    n = global_count(comm, fluid)
     mass = state["mass"][fluid]
-    total_mass = global_sum(comm, mass.sum())
-    momentum = global_sum(comm, mass @ v if len(v) else np.zeros(2))
-    r = _offsets_from_centre(comm, x, mass, total_mass, physics.domain)
-    kinetic = global_sum(comm, 0.5 * mass @ (v * v).sum(axis=1))
-    potential = 0.0
-    if gravity is not None:  # halfway along the next move (see the module's docstring)
-        potential = global_sum(comm, -mass @ ((x + 0.5 * dt * v) @ gravity))
+    # the potential energy halfway along the next move (see the module's docstring)
+    potential = -mass @ ((x + 0.5 * dt * v) @ gravity) if gravity is not None else 0.0
+    local = np.concatenate([[len(x), mass.sum(), 0.5 * mass @ (v * v).sum(axis=1), potential,
+                             p.sum(), 0.0 if dissipation is None else dissipation],
+                            mass @ v if len(v) else np.zeros(2),
+                            mass @ x if len(x) else np.zeros(2),
+                            _periodic_sums(x, mass, physics.domain)])
+    sums = global_sum(comm, local)  # one reduction for every sum
+    n, total_mass, kinetic, potential, pressure, rate = int(round(sums[0])), *sums[1:6]
+    momentum, centre = sums[6:8], sums[8:10] / max(sums[1], 1e-300)
+    r = _offsets_from_centre(x, centre, sums[10:], physics.domain)
     shape = held if held is not None else geometry(comm, state, view, physics.spacing, sigma)
-    rate = 0.0
-    if dissipation is not None:
-        rate = global_sum(comm, dissipation)
     fluid_neighbours = view.count_neighbours(view.fluid_l)[fluid]
+    front = x[fluid_neighbours >= FRONT_NEIGHBOURS, 0]
+    largest = global_maxima(comm, [_largest(np.linalg.norm(v, axis=1)), _largest(x[:, 0]),
+                                   _largest(x[:, 1]), _largest(front), _largest(-x[:, 0]),
+                                   _largest(-x[:, 1])])
     return {
         "n_fluid": n,
         "kinetic_energy": kinetic,
-        "max_speed": global_max(comm, np.linalg.norm(v, axis=1), empty=0.0),
-        "mean_pressure": global_sum(comm, p.sum()) / max(n, 1),
+        "max_speed": max(largest[0], 0.0),
+        "mean_pressure": pressure / max(n, 1),
         "momentum_x": float(momentum[0]), "momentum_y": float(momentum[1]),
         "angular_momentum": global_sum(comm, mass @ (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0])),
-        "x_min": global_min(comm, x[:, 0]), "x_max": global_max(comm, x[:, 0]),
-        "y_min": global_min(comm, x[:, 1]), "y_max": global_max(comm, x[:, 1]),
-        "front_x": global_max(comm, x[fluid_neighbours >= FRONT_NEIGHBOURS, 0], empty=np.nan),
+        "x_min": -largest[4], "x_max": largest[1], "y_min": -largest[5], "y_max": largest[2],
+        "front_x": largest[3] if np.isfinite(largest[3]) else np.nan,
         "volume": shape["volume"], "potential_energy": potential,
         "surface_energy": shape["surface_energy"],
         "total_energy": kinetic + potential + shape["surface_energy"],
         "dissipation_rate": rate, "mass": total_mass,
     }
+
+
+def _largest(values):
+    """The largest of this rank's values; -inf where it has none."""
+    return float(values.max()) if values.size else -np.inf
 
 
 def geometry(comm, state, view, spacing, sigma):
@@ -90,18 +99,26 @@ def geometry(comm, state, view, spacing, sigma):
             "surface_energy": surface}
 
 
-def _offsets_from_centre(comm, x, mass, total_mass, domain):
+def _periodic_sums(x, mass, domain):
+    """This rank's sum m sin t and sum m cos t per periodic direction, t = 2 pi (x - lo) / L
+    (none without a periodic direction)."""
+    if domain is None:
+        return np.zeros(0)
+    periodic = np.flatnonzero(domain.periodic)
+    turn = 2 * np.pi * (x[:, periodic] - np.array(domain.lo)[periodic]) / domain.period[periodic]
+    return np.concatenate([mass @ np.sin(turn), mass @ np.cos(turn)])
+
+
+def _offsets_from_centre(x, centre, periodic_sums, domain):
     """x - c for the fluid's centre of mass c = sum m x / M, and in a periodic direction
-    (period L from lo) the circular mean c = lo + L atan2(sum m sin t, sum m cos t) / (2 pi),
-    t = 2 pi (x - lo) / L, with the offsets in their minimum-image form (|x - c| <= L / 2)
-    (collective)."""
-    centre = global_sum(comm, mass @ x if len(x) else np.zeros(2)) / max(total_mass, 1e-300)
+    (period L from lo) the circular mean c = lo + L atan2(sum m sin t, sum m cos t) / (2 pi)
+    (the sums over all ranks: _periodic_sums), with the offsets in their minimum-image form
+    (|x - c| <= L / 2)."""
     if domain is None:
         return x - centre
     periodic = np.flatnonzero(domain.periodic)
-    turn = 2 * np.pi * (x[:, periodic] - np.array(domain.lo)[periodic]) / domain.period[periodic]
-    sums = global_sum(comm, np.concatenate([mass @ np.sin(turn), mass @ np.cos(turn)]))
-    angle = np.arctan2(sums[:len(periodic)], sums[len(periodic):])
+    angle = np.arctan2(periodic_sums[:len(periodic)], periodic_sums[len(periodic):])
+    centre = centre.copy()
     centre[periodic] = np.array(domain.lo)[periodic] + domain.period[periodic] * angle / (2 * np.pi)
     return domain.nearest_image(x - centre)
 

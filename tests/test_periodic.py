@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from fpm_petsc.diagnostics import _offsets_from_centre
+from fpm_petsc.diagnostics import _offsets_from_centre, _periodic_sums
 from fpm_petsc.domain import Domain
 from fpm_petsc.geometry import FLUID
 from fpm_petsc.kernels import reference
@@ -289,10 +289,19 @@ def test_the_centre_of_a_body_across_a_seam_is_its_own(comm):
     mine = index_share(len(g), comm.rank, comm.size)
     domain = Domain(periodic=(True, True), **UNIT)
     x = domain.wrap(g[mine] + [0.02, 0.97])
-    offsets = _offsets_from_centre(comm, x, np.ones(len(x)), len(g), domain)
+    offsets = _centre_offsets(comm, x, len(g), domain)
     assert global_max(comm, np.abs(offsets - g[mine]), empty=0.0) < 1e-12
-    plain = _offsets_from_centre(comm, g[mine] + [0.5, 0.5], np.ones(len(x)), len(g), None)
+    plain = _centre_offsets(comm, g[mine] + [0.5, 0.5], len(g), None)
     assert global_max(comm, np.abs(plain - g[mine]), empty=0.0) < 1e-12
+
+
+def _centre_offsets(comm, x, n, domain):
+    """The offsets of unit masses x (n over all ranks) from their centre, as measure() takes
+    them: the sums over all ranks, then each rank's offsets."""
+    mass = np.ones(len(x))
+    sums = global_sum(comm, np.concatenate([mass @ x if len(x) else np.zeros(2),
+                                            _periodic_sums(x, mass, domain)]))
+    return _offsets_from_centre(x, sums[:2] / n, sums[2:], domain)
 
 
 @pytest.mark.multirank

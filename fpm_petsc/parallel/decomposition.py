@@ -180,7 +180,8 @@ def needs_rebalance(comm, n_owned, tolerance=0.1):
 
 
 def migrate(comm, destination, arrays):
-    """Send each particle to its destination rank (collective).
+    """Send each particle to its destination rank (collective: one alltoall of the counts, one
+    Alltoallv of every array's rows packed side by side as bytes).
 
     arrays: dict name -> per-particle array (first axis = particles), all of the same length as
     `destination`. Returns the same dict for the particles this rank now owns, ordered by source
@@ -191,16 +192,24 @@ def migrate(comm, destination, arrays):
     send_counts = np.bincount(destination, minlength=comm.size).astype(np.int64)
     recv_counts = np.array(comm.alltoall(send_counts.tolist()), dtype=np.int64)
     n_recv = int(recv_counts.sum())
-    out = {}
+    layout, rows = [], []
     for name, values in arrays.items():
         values = np.ascontiguousarray(np.asarray(values)[order])
-        row_bytes = values.dtype.itemsize * int(np.prod(values.shape[1:], dtype=np.int64))
-        received = np.empty((n_recv,) + values.shape[1:], dtype=values.dtype)
-        send = (send_counts * row_bytes, _displacements(send_counts) * row_bytes)
-        recv = (recv_counts * row_bytes, _displacements(recv_counts) * row_bytes)
-        comm.Alltoallv([values.view(np.uint8).reshape(-1), send, MPI.BYTE],
-                       [received.view(np.uint8).reshape(-1), recv, MPI.BYTE])
-        out[name] = received
+        width = values.dtype.itemsize * int(np.prod(values.shape[1:], dtype=np.int64))
+        layout.append((name, values.dtype, values.shape[1:], width))
+        rows.append(values.view(np.uint8).reshape(len(order), width))
+    row_bytes = sum(w for *_, w in layout)
+    packed = np.ascontiguousarray(np.concatenate(rows, axis=1)) if rows \
+        else np.zeros((len(order), 0), np.uint8)
+    received = np.empty((n_recv, row_bytes), dtype=np.uint8)
+    send = (send_counts * row_bytes, _displacements(send_counts) * row_bytes)
+    recv = (recv_counts * row_bytes, _displacements(recv_counts) * row_bytes)
+    comm.Alltoallv([packed.reshape(-1), send, MPI.BYTE], [received.reshape(-1), recv, MPI.BYTE])
+    out, start = {}, 0
+    for name, dtype, shape, width in layout:
+        column = np.ascontiguousarray(received[:, start:start + width])
+        out[name] = column.view(dtype).reshape((n_recv,) + shape)
+        start += width
     return out
 
 

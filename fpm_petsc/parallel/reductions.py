@@ -17,6 +17,11 @@ def global_sum(comm, value):
     return float(total) if total.ndim == 0 else total
 
 
+def global_maxima(comm, values):
+    """Elementwise largest over ranks of a 1D array of the same length on every rank."""
+    return allreduce_array(comm, values, MPI.MAX)
+
+
 def global_count(comm, count):
     """Sum over ranks of an integer count (a number, or a boolean mask's True entries)."""
     count = int(np.count_nonzero(count)) if np.ndim(count) else int(count)
