@@ -29,6 +29,10 @@ from .wls import (DIRICHLET, INTERIOR, DegenerateStencilError, derivative_stenci
 # The points of a step, in order; the step's own stages among them.
 PHASES = ("before_move", "move", "after_move", "distribute", "neighbours", "shape", "inactive",
           "stencils", "accelerate", "pressure", "correction", "after_correction")
+# A cloud where more than this share of the fluid starts below the fallback threshold (a linear
+# gradient, no Laplacian) is refused: the paper's and the hard cases start at 4% at most, a
+# filament two particles thick at 100% (docs/stability.md, "Degenerate clouds").
+MAX_START_FALLBACK_SHARE = 0.25
 OWN_STAGES = ("move", "distribute", "neighbours", "stencils", "pressure", "correction")
 
 
@@ -202,18 +206,34 @@ class Stepper:
         (collective)."""
         view = LocalView.build(self.comm, self._decomposition, state, self.physics.h,
                                self.halo_width, self.physics.domain)
+        fluid = state["kind"] == FLUID
         try:
             ops = derivative_stencils(view.x, view.neighbours, self.physics.h,
-                                      alpha=self.physics.alpha, ids=state["ids"],
-                                      checked=state["kind"] == FLUID)
+                                      alpha=self.physics.alpha, ids=state["ids"], checked=fluid)
             message = None
         except DegenerateStencilError as error:
             ops, message = None, str(error)
         message = first_given(self.comm, message)
         if message is None:
+            message = self._weak_start(ops, fluid)
+        if message is None:
             self._each("on_stencils", state, view, ops)
         view.destroy()
         return message
+
+    def _weak_start(self, ops, fluid):
+        """A sentence where more than MAX_START_FALLBACK_SHARE of the fluid would start on the
+        linear fallback, else None (collective)."""
+        threshold = self.physics.fallback_eigenvalue
+        weak = global_count(self.comm, fluid & (ops.min_eig < threshold))
+        n = global_count(self.comm, fluid)
+        if weak <= MAX_START_FALLBACK_SHARE * n:
+            return None
+        return (f"{weak} of the {n} fluid particles ({weak / n:.0%}) start without a "
+                f"second-order neighbourhood (the smallest eigenvalue of their moment matrix is "
+                f"below the fallback threshold {threshold:g}; at most "
+                f"{MAX_START_FALLBACK_SHARE:.0%} may): the cloud is too thin or too sparse "
+                f"for its smoothing length")
 
     def _distribute(self, state):
         if needs_rebalance(self.comm, state.n):

@@ -2,11 +2,13 @@
 fixed distance in random directions (particles.displaced_fraction, displacement), and fluid
 particles allowed closer to a wall than 0.9 spacings (particles.wall_clearance). Both are
 rank-independent: the same particles with the same ids for any number of ranks."""
+import os
+
 import numpy as np
 import pytest
 
 from fpm_petsc.geometry import FLUID, initial_particles, nearest_wall
-from fpm_petsc.scene import SceneError, parse
+from fpm_petsc.scene import SceneError, load, parse
 from fpm_petsc.simulation import Simulation
 
 from scenes import drop_text
@@ -90,3 +92,15 @@ def test_a_body_wholly_within_the_clearance_is_refused(comm):
                                                              "max = [0.05, 0.05]")
     with pytest.raises(SceneError, match="within 1 spacings of a wall"):
         Simulation(comm, parse(text, "tank.toml"), quiet=True)
+
+
+def test_a_cloud_mostly_without_second_order_neighbourhoods_is_refused(comm, tmp_path):
+    """The filament two particles thick starts with every fluid row on the linear fallback:
+    refused, naming the share; the wedge (8 of 198 at its tip) starts."""
+    hard = os.path.join(os.path.dirname(__file__), "..", "cases", "hard")
+    with pytest.raises(SceneError, match=r"82 of the 82 fluid particles \(100%\) start without"):
+        Simulation(comm, load(os.path.join(hard, "cloud_filament.toml")), quiet=True,
+                   output=str(tmp_path / "filament"))
+    wedge = Simulation(comm, load(os.path.join(hard, "cloud_wedge.toml")), quiet=True,
+                       output=str(tmp_path / "wedge"))
+    assert wedge.particle_totals()["fluid"] == 198
