@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from fpm_petsc.kernels import compiled, reference
-from fpm_petsc.kernels.taylor import linear_fit, linear_fits
+from fpm_petsc.kernels.taylor import linear_fits
 from fpm_petsc.wls import DIRICHLET, FIT, INTERIOR, NEUMANN
 
 from clouds import random_points
@@ -200,7 +200,7 @@ def test_compiled_global_csr_matches_reference():
 
 def test_linear_fits_reproduce_linear_fields_and_refuse_degenerate_rows():
     """Batched linear fits: exact on a linear field where a row has a fit; a collinear
-    neighbourhood and a single neighbour get none (coefficients 0), as linear_fit says."""
+    neighbourhood and a single neighbour get none (coefficients 0), alone as in the batch."""
     rng = np.random.default_rng(4)
     good = rng.uniform(-0.7, 0.7, (12, 2))
     line = np.stack([np.linspace(-0.6, 0.6, 7), 0.5 * np.linspace(-0.6, 0.6, 7)], axis=1)
@@ -215,6 +215,7 @@ def test_linear_fits_reproduce_linear_fields_and_refuse_degenerate_rows():
         values = d[:12] @ g + (f0 if constant else 0.0)
         fitted = coef[:12].T @ values
         np.testing.assert_allclose(fitted, np.r_[f0, g] if constant else g, atol=1e-12)
-        one = linear_fit(good, 6.0, 1e-4, constant=constant)
-        np.testing.assert_allclose(one, coef[:12].T, rtol=1e-12)
-        assert linear_fit(line, 6.0, 1e-4, constant=constant) is None
+        alone, alone_ok = linear_fits(good, np.zeros(12, np.int64), 1, 6.0, 1e-4, constant)
+        np.testing.assert_allclose(alone, coef[:12], rtol=1e-12)  # rows do not mix
+        assert alone_ok.tolist() == [True]
+        assert not linear_fits(line, np.zeros(7, np.int64), 1, 6.0, 1e-4, constant)[1][0]

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry import FLUID, nearest_wall
-from ..kernels.taylor import linear_fit, weight
+from ..kernels.taylor import linear_fits, weight
 from ..parallel import gathered, global_count
 from ..surface import SURFACE_TOLERANCE, beyond_surface
 from .base import Part
@@ -190,6 +190,9 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
     rows = np.arange(len(c))
     middle = 0.5 * (c[rows, (longest + 1) % 3] + c[rows, (longest + 2) % 3])
     points = np.where(obtuse[:, None], middle, points)
+    # a point's gap is at most its distance to a corner: the others can be no hole
+    far = np.linalg.norm(c - points[:, None, :], axis=2).min(axis=1) > settings.fill_gap * dx
+    triangles, c, points = triangles[far], c[far], points[far]
     inside = ~beyond_surface(points, c, surface_l[triangles] & fluid_l[triangles],
                              normal_l[triangles], SURFACE_TOLERANCE * dx)
     gap, _ = cKDTree(x_l).query(points)
@@ -263,22 +266,23 @@ def _choose_pairs(comm, candidates):
 
 def _interpolate(points, x_l, fluid_l, v_l, p_l, physics):
     """v and p at `points` by the weighted linear least-squares fit f(y) = f0 + g.(y - x) of the
-    fluid particles within h (the mean of the nearest ones where the fit is degenerate)."""
+    fluid particles within h (the weighted mean of them where the fit is degenerate), all points
+    at once (taylor.linear_fits)."""
     n = len(points)
-    v, p = np.zeros((n, 2)), np.zeros(n)
     if not n:
-        return v, p
+        return np.zeros((n, 2)), np.zeros(n)
     fluid = np.flatnonzero(fluid_l)
-    tree = cKDTree(x_l[fluid])
-    for k, point in enumerate(points):
-        near = fluid[tree.query_ball_point(point, physics.h)]
-        d = (x_l[near] - point) / physics.h
-        values = np.column_stack([v_l[near], p_l[near]])
-        fit = linear_fit(d, physics.alpha, physics.fallback_eigenvalue)
-        if fit is not None:
-            value = fit[0] @ values
-        else:
-            w = weight((d * d).sum(axis=1), physics.alpha)
-            value = (w @ values) / max(w.sum(), 1e-300) if len(near) else np.zeros(3)
-        v[k], p[k] = value[:2], value[2]
-    return v, p
+    near = cKDTree(x_l[fluid]).query_ball_point(points, physics.h)
+    owner = np.repeat(np.arange(n), [len(k) for k in near])
+    neighbour = fluid[np.concatenate([np.asarray(k, dtype=np.int64) for k in near])]
+    d = (x_l[neighbour] - points[owner]) / physics.h
+    values = np.column_stack([v_l[neighbour], p_l[neighbour]])
+    coef, ok = linear_fits(d, owner, n, physics.alpha, physics.fallback_eigenvalue)
+    fitted = np.zeros((n, 3))
+    np.add.at(fitted, owner, coef[:, :1] * values)  # f0: the fit's value at the point
+    w = weight((d * d).sum(axis=1), physics.alpha)
+    mean = np.zeros((n, 3))
+    np.add.at(mean, owner, w[:, None] * values)
+    mean /= np.maximum(np.bincount(owner, weights=w, minlength=n), 1e-300)[:, None]
+    value = np.where(ok[:, None], fitted, mean)
+    return value[:, :2], value[:, 2]

@@ -45,10 +45,3 @@ def linear_fits(d, owner, n_rows, alpha, floor, constant=True):
     scale = np.where(ok, 1.0 / np.where(ok, total, 1.0), 0.0)
     coef = np.einsum("eij,ej->ei", np.linalg.inv(a)[owner], m) * (w * scale[owner])[:, None]
     return coef, ok
-
-
-def linear_fit(d, alpha, floor, constant=True):
-    """linear_fits of one row: its operator L (terms, k) for the k scaled offsets d, or None
-    where it has no fit."""
-    coef, ok = linear_fits(d, np.zeros(len(d), dtype=np.int64), 1, alpha, floor, constant)
-    return coef.T if ok[0] else None
