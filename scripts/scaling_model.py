@@ -118,7 +118,7 @@ def _measured_two_ranks(records):
 def report(records):
     """docs/scaling.md's tables from the records (markdown)."""
     model = Model(records)
-    lines = ["# Scaling model (scripts/scaling.py --model)", "",
+    lines = ["# Scaling model (scripts/scaling.py --model)", ""] + _measured(records) + [
              "## Compute per stage (one rank): CPU s per step = f + c N", "",
              "| stage | f (ms per step) | c (us per particle) | share at 1e6 |",
              "| --- | --- | --- | --- |"]
@@ -149,6 +149,56 @@ def report(records):
               f"lambda = {model.imbalance:.3f} (at up to {model.widest_ranks} ranks).", ""]
     lines += _check(model, records) + [""] + _predictions(model)
     return "\n".join(lines) + "\n"
+
+
+def _measured(records):
+    """The timed runs: a step on 1 and 2 ranks, per stage at the largest N, and per stage what a
+    rank asked of MPI (2 ranks, the largest N)."""
+    timed = sorted((r for r in records if not r.get("monitored")),
+                   key=lambda r: (r["particles"], r["ranks"]))
+    if not timed:
+        return []
+    lines = ["## Measured", "", "| N | ranks | s/step (slowest rank) | speed-up | set-up s | "
+             "peak RSS KiB/particle (all ranks) | pressure iterations |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    one = {}
+    for r in timed:
+        wall = max(q["step_wall_s"] for q in r["per_rank"])
+        one.setdefault(r["particles"], wall if r["ranks"] == 1 else None)
+        speedup = f"{one[r['particles']] / wall:.2f}" if one[r["particles"]] and r["ranks"] > 1 \
+            else "-"
+        rss = sum(q["peak_rss_bytes"] for q in r["per_rank"]) / r["particles"] / 1024
+        lines.append(f"| {r['particles']} | {r['ranks']} | {wall:.3f} | {speedup} | "
+                     f"{r['setup_wall_s']:.1f} | {rss:.2f} | {r['pressure_iterations']} |")
+    largest = max(r["particles"] for r in timed)
+    pair = {r["ranks"]: r for r in timed if r["particles"] == largest}
+    if 1 in pair and 2 in pair:
+        lines += ["", f"Per stage at N = {largest} (wall s per step; 2 ranks: the slowest rank):",
+                  "", "| stage | 1 rank | 2 ranks | speed-up |", "| --- | --- | --- | --- |"]
+        first = pair[1]["per_rank"][0]["wall_s"]
+        for stage in sorted(first, key=first.get, reverse=True):
+            two = max(q["wall_s"].get(stage, 0.0) for q in pair[2]["per_rank"])
+            lines.append(f"| {stage} | {first[stage]:.4f} | {two:.4f} | "
+                         f"{first[stage] / max(two, 1e-12):.2f} |")
+        lines += ["", "What rank 0 asked of MPI per step at 2 ranks (mpi4py: collectives, "
+                  "point-to-point messages sent, bytes sent; PETSc's log: messages sent and "
+                  "received, their bytes, reductions):", "",
+                  "| stage | mpi4py collectives | mpi4py messages | mpi4py bytes | PETSc messages "
+                  "| PETSc bytes | PETSc reductions |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        rank0 = pair[2]["per_rank"][0]
+        for stage in sorted(rank0["mpi4py"]):
+            a, b = rank0["mpi4py"][stage], rank0["petsc"].get(stage, {})
+            if any(a.values()) or any(b.values()):
+                lines.append(f"| {stage} | {a['collectives']:.1f} | {a['messages']:.1f} | "
+                             f"{a['bytes']:.0f} | {b.get('messages', 0):.1f} | "
+                             f"{b.get('bytes', 0):.0f} | {b.get('reductions', 0):.1f} |")
+        totals = [sum(rank0["mpi4py"][k][c] for k in rank0["mpi4py"])
+                  for c in ("collectives", "messages", "bytes")]
+        petsc = [sum(rank0["petsc"][k][c] for k in rank0["petsc"])
+                 for c in ("messages", "bytes", "reductions")]
+        lines.append(f"| **step** | **{totals[0]:.1f}** | **{totals[1]:.1f}** | **{totals[2]:.0f}**"
+                     f" | **{petsc[0]:.1f}** | **{petsc[1]:.0f}** | **{petsc[2]:.1f}** |")
+    return lines + [""]
 
 
 def _check(model, records):

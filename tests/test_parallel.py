@@ -5,7 +5,8 @@ from mpi4py import MPI
 
 from fpm_petsc.kernels import reference
 from fpm_petsc.seeding import index_share
-from fpm_petsc.parallel import RCB, Halo, global_max, global_min, global_sum, migrate, needs_rebalance
+from fpm_petsc.parallel import (RCB, Halo, global_max, global_min, global_sum, migrate,
+                                needs_rebalance, previous_rows)
 
 from clouds import distributed_random_cloud, random_points
 
@@ -93,3 +94,20 @@ def test_reductions_on_a_rank_without_particles(comm):
 def test_share_covers_every_index_once(comm):
     parts = [index_share(101, r, 3) for r in range(3)]
     assert np.array_equal(np.concatenate(parts), np.arange(101))
+
+
+def test_previous_rows_finds_every_id_where_it_was(comm):
+    """Ids that stayed, moved rank, were removed or are new: each gets its row in the earlier
+    numbering (-1 for a new one), the same as a look-up in the whole earlier list."""
+    ids = np.random.default_rng(5).permutation(300)
+    then_rank = (ids * 7 + 3) % comm.size
+    held_then = [ids[then_rank == r] for r in range(comm.size)]  # rank order, then list order
+    row_of = {int(i): k for k, i in enumerate(np.concatenate(held_then))}
+    offset = sum(len(h) for h in held_then[:comm.rank])
+    now = np.concatenate([ids[ids % 10 != 0], 1000 + np.arange(20)])  # 30 removed, 20 new
+    stay = np.random.default_rng(6).random(len(now)) < 0.8
+    now_rank = np.where(stay & (now < 1000), (now * 7 + 3) % comm.size, (now * 5 + 1) % comm.size)
+    mine = now[now_rank == comm.rank][::-1]
+    rows = previous_rows(comm, held_then[comm.rank], offset, mine)
+    expected = np.array([row_of.get(int(i), -1) for i in mine], dtype=np.int64)
+    assert comm.allreduce(bool(np.array_equal(rows, expected)), op=MPI.LAND)

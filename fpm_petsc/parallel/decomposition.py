@@ -216,20 +216,23 @@ def migrate(comm, destination, arrays):
 def previous_rows(comm, ids_then, offset_then, ids_now):
     """For each permanent id in ids_now (this rank's particles now), its global row in an
     earlier numbering, where rank r held ids_then in rows offset_then + 0, 1, ...; -1 for an id
-    it did not hold (collective). The ids meet at the rank id % size, so no rank sees more than
-    its share."""
+    no rank held (collective). An id this rank held then is looked up here; the others (the
+    particles that changed rank) meet at the rank id % size, so no rank sees more than its
+    share of them."""
     ids_then = np.asarray(ids_then, dtype=np.int64)
     ids_now = np.asarray(ids_now, dtype=np.int64)
+    rows_then = offset_then + np.arange(len(ids_then), dtype=np.int64)
+    rows = _look_up(ids_then, rows_then, ids_now)
     if comm.size == 1:
-        return _look_up(ids_then, offset_then + np.arange(len(ids_then)), ids_now)
-    book = migrate(comm, ids_then % comm.size,
-                   {"id": ids_then, "row": offset_then + np.arange(len(ids_then))})
-    asked = migrate(comm, ids_now % comm.size,
-                    {"id": ids_now, "rank": np.full(len(ids_now), comm.rank, np.int64),
-                     "index": np.arange(len(ids_now), dtype=np.int64)})
+        return rows
+    gone = ~np.isin(ids_then, ids_now)  # left this rank (or removed)
+    book = migrate(comm, ids_then[gone] % comm.size, {"id": ids_then[gone], "row": rows_then[gone]})
+    missing = np.flatnonzero(rows < 0)
+    asked = migrate(comm, ids_now[missing] % comm.size,
+                    {"id": ids_now[missing],
+                     "rank": np.full(len(missing), comm.rank, np.int64), "index": missing})
     answer = migrate(comm, asked["rank"], {"index": asked["index"],
                                            "row": _look_up(book["id"], book["row"], asked["id"])})
-    rows = np.empty(len(ids_now), dtype=np.int64)
     rows[answer["index"]] = answer["row"]
     return rows
 
