@@ -13,10 +13,12 @@ step's whole MPI traffic per rank, hypre's included (which neither count above s
     .venv/bin/python scripts/scaling.py --particles 1e4 1e5 1e6 --ranks 1 2 --output out/scaling
     .venv/bin/python scripts/scaling.py --particles 1e4 1e5 --ranks 2 3 4 8 --monitor \
         --output out/scaling_counts
+    .venv/bin/python scripts/scaling.py --choose 1e3 1e4 1e5 --output out/scaling_counts
     .venv/bin/python scripts/scaling.py --model --output out/scaling \
         --records out/scaling_counts/scaling.json
 
-append to out/scaling/scaling.json; `--model` fits docs/scaling.md's model to the records there
+append to out/scaling/scaling.json (`--choose`: the seconds of management's choice, which every
+rank makes over all ranks' candidates, for K candidates); `--model` fits docs/scaling.md's model to the records there
 and writes out/scaling/scaling.md (the measured tables, the fit, its check against the 2-rank
 runs and its predictions for 64 and 1024 ranks at 1e6 to 1e8 particles).
 """
@@ -42,6 +44,8 @@ def _arguments():
     parser.add_argument("--h-factor", type=float, default=3.0, help="h in spacings")
     parser.add_argument("--monitor", action="store_true",
                         help="also a step's whole MPI traffic (Open MPI's pml monitoring)")
+    parser.add_argument("--choose", type=float, nargs="+", metavar="K",
+                        help="time management's choice of K fill candidates instead (one rank)")
     parser.add_argument("--model", action="store_true", help="fit and predict from the records")
     parser.add_argument("--records", nargs="+", default=[],
                         help="with --model: more scaling.json files to fit to")
@@ -62,6 +66,16 @@ def worker(args):
     from fpm_petsc.parallel.traffic import COUNTS, CountingComm
     from fpm_petsc.simulation import Simulation
 
+    from fpm_petsc.effects import management
+
+    candidates = []  # management's candidates in each of its choices (all ranks')
+
+    def counted(comm, items, gathered=management.gathered):
+        every = gathered(comm, items)
+        candidates.append(len(every))
+        return every
+
+    management.gathered = counted
     PETSc.Log.begin()
     world = MPI.COMM_WORLD
     comm = CountingComm(world)
@@ -75,7 +89,7 @@ def worker(args):
         loop_step(sim)
     sim.timers.reset()
     sim.timers.meter = comm.read
-    iterations = []
+    iterations, candidates[:] = [], []
     world.Barrier()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     for _ in range(args.steps):
@@ -99,6 +113,7 @@ def worker(args):
         record = dict(ranks=world.size, n_target=n_target, particles=sum(r["owned"] for r in ranks),
                       steps=steps, warmup=args.warmup, setup_wall_s=setup_wall,
                       pressure_iterations=iterations, per_rank=ranks,
+                      management_candidates_per_step=sum(candidates) / steps,
                       allreduce_latency_s=latency, bandwidth_bytes_s=bandwidth,
                       time=sim.state.time)
         print("RECORD " + json.dumps(record), flush=True)
@@ -131,6 +146,30 @@ def _machine(comm, repeats=2000, megabyte=1 << 20):
             comm.Send(block, dest=0)
     seconds = (time.perf_counter() - t0) / 40
     return latency, comm.bcast(megabyte / seconds)
+
+
+def choice_seconds(counts, separation=0.042, spacing=0.05):
+    """{"choose": [[K, seconds], ...]}: management's choice (effects.management._choose_fills) of
+    K fill candidates scattered one per spacing^2 (one rank): what every rank does with all
+    ranks' candidates."""
+    import fpm_petsc  # noqa: F401
+    import numpy as np
+    from mpi4py import MPI
+
+    from fpm_petsc.effects.management import _choose_fills
+
+    timed = []
+    for k in counts:
+        k = int(k)
+        rng = np.random.default_rng(1)
+        side = math.sqrt(k) * spacing
+        candidates = [(rng.uniform(0, side, 2), float(rng.uniform(1, 2)), (i, i + 1, i + 2))
+                      for i in range(k)]
+        t0 = time.perf_counter()
+        _choose_fills(MPI.COMM_SELF, candidates, separation)
+        timed.append([k, time.perf_counter() - t0])
+        print(f"  {k} candidates: {timed[-1][1]:.3f} s", flush=True)
+    return {"choose": timed}
 
 
 def monitored_traffic(ranks, arguments, steps, what):
@@ -177,6 +216,12 @@ def main():
         with open(os.path.join(args.output, "scaling.md"), "w") as f:
             f.write(report(records))
         print(f"model in {os.path.join(args.output, 'scaling.md')}")
+        return
+    if args.choose:
+        records.append(choice_seconds(args.choose))
+        with open(path, "w") as f:
+            json.dump(records, f, indent=1)
+        print(f"records in {path}")
         return
     for n in args.particles:
         for ranks in args.ranks:

@@ -4,6 +4,7 @@ step on the slowest of P ranks with N particles,
     T(N, P) = sum_s f_s + lambda * sum_s c_s * N / P             (compute)
             + M(N, P) * alpha + B(N, P) / beta                   (point to point)
             + R(N) * alpha_r * ceil(log2 P)                      (collectives)
+            + s * k * N                                          (what every rank does for all)
 
 f_s + c_s n: the CPU seconds of stage s for n particles on one rank, fitted to the one-rank runs
 (f_s >= 0: what a step costs whatever its size, the interpreter's share; c_s per particle, the
@@ -11,7 +12,9 @@ pressure's iterations' growth over the runs' sizes included); lambda: the busies
 over the mean (the stages' work is the fluid's); M: the point-to-point messages a rank sends in a
 step, m0 + m1 log2 P fitted to the monitored runs (Open MPI's count: ours, PETSc's and hypre's),
 scaled by the pressure iterations; B = b_g * g, g = kappa sqrt(N / P) the ghosts of the busiest
-rank, b_g the bytes it sends per ghost; R: the collective operations per step (monitored).
+rank, b_g the bytes it sends per ghost; R: the collective operations per step (monitored); k N the
+management candidates a step (all ranks': each rank gathers them all and makes the same choice),
+s the seconds of that choice per candidate (scaling.py --choose).
 alpha, beta, alpha_r: this machine's measured latency and bandwidth for the check against its
 own 2-rank runs, a cluster's (assumed: CLUSTER) for the predictions."""
 import math
@@ -56,6 +59,8 @@ class Model:
     runs for M, B, R and lambda)."""
 
     def __init__(self, records):
+        choices = [pair for r in records for pair in r.get("choose", [])]
+        records = [r for r in records if "ranks" in r]
         ones = sorted((r for r in records if r["ranks"] == 1), key=lambda r: r["particles"])
         monitored = [r for r in records if r.get("monitored") and r["ranks"] > 1]
         if not ones or not monitored:
@@ -85,6 +90,11 @@ class Model:
         self.imbalance = max(_busiest(r, "fluid") / np.mean([q["fluid"] for q in r["per_rank"]])
                              for r in at_reference)
         self.widest_ranks = widest["ranks"]
+        k, t = np.array(choices, dtype=float).reshape(-1, 2).T
+        self.choice_seconds = float(k @ t / (k @ k)) if len(k) else 0.0  # per candidate
+        counted = [r for r in ones if "management_candidates_per_step" in r]
+        self.candidates = (counted[-1]["management_candidates_per_step"]
+                           / counted[-1]["particles"]) if counted else 0.0
 
     def fixed_seconds(self):
         """What a step costs each rank whatever its particles (sum of the f_s)."""
@@ -100,14 +110,15 @@ class Model:
         its = a * n ** e / self.reference_iterations  # iterations relative to the fit's runs
         lam = (self.imbalance if imbalance is None else imbalance) if p > 1 else 1.0
         compute = self.fixed_seconds() + lam * self.particle_seconds(n) / p
+        serial = self.choice_seconds * self.candidates * n
         if p == 1:
-            return dict(compute=compute, messages=0.0, bytes=0.0, collectives=0.0)
+            return dict(compute=compute, messages=0.0, bytes=0.0, collectives=0.0, serial=0.0)
         messages = (self.messages[0] + self.messages[1] * math.log2(p)) * its
         ghosts = self.kappa * math.sqrt(n / p)
         return dict(compute=compute, messages=messages * machine["alpha"],
                     bytes=self.bytes_per_ghost * ghosts / machine["beta"],
                     collectives=self.collectives * its * machine["alpha_r"]
-                    * math.ceil(math.log2(p)))
+                    * math.ceil(math.log2(p)), serial=serial)
 
 
 def _measured_two_ranks(records):
@@ -118,6 +129,7 @@ def _measured_two_ranks(records):
 def report(records):
     """docs/scaling.md's tables from the records (markdown)."""
     model = Model(records)
+    records = [r for r in records if "ranks" in r]
     lines = ["# Scaling model (scripts/scaling.py --model)", ""] + _measured(records) + [
              "## Compute per stage (one rank): CPU s per step = f + c N", "",
              "| stage | f (ms per step) | c (us per particle) | share at 1e6 |",
@@ -146,7 +158,9 @@ def report(records):
               f"{model.messages[0]:.0f} + {model.messages[1]:.0f} log2 P; ghosts of the busiest "
               f"rank g = {model.kappa:.2f} sqrt(N/P); {model.bytes_per_ghost:.0f} bytes sent per "
               f"ghost per step; R = {model.collectives:.0f} collectives per step; "
-              f"lambda = {model.imbalance:.3f} (at up to {model.widest_ranks} ranks).", ""]
+              f"lambda = {model.imbalance:.3f} (at up to {model.widest_ranks} ranks); management: "
+              f"{model.candidates:.2e} candidates per particle a step, "
+              f"{1e6 * model.choice_seconds:.1f} us a candidate to choose.", ""]
     lines += _check(model, records) + [""] + _predictions(model)
     return "\n".join(lines) + "\n"
 
@@ -204,7 +218,7 @@ def _measured(records):
 def _check(model, records):
     lines = ["## Check: the model against this machine's 2-rank runs", "",
              "| N | measured s/step (slowest rank) | model s/step | model: compute, messages, "
-             "bytes, collectives | measured 1 -> 2 speed-up | model |",
+             "bytes, collectives, serial | measured 1 -> 2 speed-up | model |",
              "| --- | --- | --- | --- | --- | --- |"]
     ones = {r["particles"]: r for r in records if r["ranks"] == 1}
     for r in _measured_two_ranks(records):
@@ -227,8 +241,8 @@ def _predictions(model):
              f"{CLUSTER['alpha'] * 1e6:.0f} us, beta = {CLUSTER['beta'] / 1e9:.0f} GB/s, "
              f"alpha_r = {CLUSTER['alpha_r'] * 1e6:.0f} us per level; assumed)", "",
              "| N | ranks | particles/rank | s/step | compute | messages | bytes | collectives | "
-             "efficiency | limited by |", "| --- | --- | --- | --- | --- | --- | --- | --- | "
-             "--- | --- |"]
+             "serial | efficiency | limited by |", "| --- | --- | --- | --- | --- | --- | --- | "
+             "--- | --- | --- | --- |"]
     for n in PREDICT_N:
         serial = sum(model.terms(n, 1, CLUSTER).values())
         for p in PREDICT_P:

@@ -124,3 +124,33 @@ def test_management_keeps_the_mass_and_a_merge_the_momentum(comm):
     assert after[0] == pytest.approx(before[0], rel=1e-12)
     assert np.allclose(after[1], before[1], rtol=1e-12)
     assert global_sum(comm, (sim.state["mass"] <= 0).sum() * 1.0) == 0
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+def test_the_fills_chosen_are_the_sequential_choice(comm, periodic):
+    """_choose_fills (candidate pairs found once by a tree) chooses exactly what the plain rule
+    does: in order of gap, each candidate unless one chosen before lies within the separation
+    (nearest images in a periodic box) or a corner merges now."""
+    from fpm_petsc.domain import Domain
+    from fpm_petsc.effects.management import _choose_fills
+
+    rng = np.random.default_rng(8 + comm.rank)
+    domain = Domain(periodic=(True, True), lo=(0.0, 0.0), hi=(1.0, 1.0)) if periodic else None
+    mine = [(rng.uniform(0, 1, 2), float(rng.choice([0.5, 0.6, 0.7])),
+             tuple(int(i) for i in sorted(rng.choice(500, 3, replace=False))))
+            for _ in range(150)]
+    merging = {7, 8, 9, 100}
+    chosen = _choose_fills(comm, mine, 0.08, merging, domain)
+    every = sorted(((g, k, p, r) for r, part in enumerate(comm.allgather(mine))
+                    for p, g, k in part), key=lambda c: (-round(c[0], 12), c[1]))
+    expected = []
+    for gap, key, point, rank in every:
+        if set(key) & merging:
+            continue
+        d = np.array([point - e[0] for e in expected]).reshape(-1, 2)
+        d = domain.nearest_image(d) if periodic else d
+        if (np.hypot(d[:, 0], d[:, 1]) >= 0.08).all():
+            expected.append((point, gap, key, rank, len(expected)))
+    same = len(chosen) == len(expected) and all(
+        a[1:] == b[1:] and np.array_equal(a[0], b[0]) for a, b in zip(chosen, expected))
+    assert comm.allreduce(same, op=MPI.LAND) and 10 < len(chosen) < 150 * comm.size

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..domain import image_shifts
 from ..geometry import FLUID, nearest_wall
 from ..kernels.taylor import linear_fits, weight
 from ..parallel import gathered, global_count
@@ -219,19 +220,43 @@ def _choose_fills(comm, candidates, separation, merging=(), domain=None):
     """The same choice on every rank: [(point, gap, key, rank, order)], the largest gaps first
     (ties by key), none within `separation` of one chosen before (the nearest periodic image's
     distance in a periodic domain), none with a corner in a pair that merges now (the next
-    pass fills it)."""
+    pass fills it). The candidates closer than `separation` are found once (_close_pairs), so
+    the choice costs in proportion to the candidates."""
     every = [(gap, key, point, rank) for rank, (point, gap, key) in gathered(comm, candidates)]
     every.sort(key=lambda c: (-round(c[0], 12), c[1]))
-    chosen, points = [], np.zeros((len(every), 2))
-    offset = (lambda d: d) if domain is None else domain.nearest_image
-    for gap, key, point, rank in every:
+    points = np.array([c[2] for c in every], dtype=np.float64).reshape(-1, 2)
+    pairs = _close_pairs(points, separation, domain)
+    pairs = np.concatenate([pairs, pairs[:, ::-1]])
+    pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]
+    start = np.searchsorted(pairs[:, 0], np.arange(len(every) + 1))
+    taken = np.zeros(len(every), dtype=bool)
+    chosen = []
+    for k, (gap, key, point, rank) in enumerate(every):
         if merging and set(key) & merging:
             continue
-        d = offset(point - points[:len(chosen)])
-        if (np.hypot(d[:, 0], d[:, 1]) >= separation).all():
-            points[len(chosen)] = point
+        if not taken[pairs[start[k]:start[k + 1], 1]].any():
+            taken[k] = True
             chosen.append((point, gap, key, rank, len(chosen)))
     return chosen
+
+
+def _close_pairs(points, separation, domain=None):
+    """(pairs, 2) of the indices i < j of the points closer than `separation` (the nearest
+    periodic image's distance in a periodic domain), each pair once."""
+    if len(points) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    tree = cKDTree(points)
+    reach = separation * (1 + 1e-9)  # a superset; the distances are taken again below
+    found = [tree.query_pairs(reach, output_type="ndarray").astype(np.int64)]
+    for shift in image_shifts(domain, 2)[1:]:
+        near = tree.query_ball_point(points + shift, reach)
+        i = np.repeat(np.arange(len(points)), [len(n) for n in near])
+        found.append(np.stack([i, np.concatenate([np.asarray(n, np.int64) for n in near])], 1))
+    pairs = np.unique(np.sort(np.concatenate(found), axis=1), axis=0)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    offset = (lambda d: d) if domain is None else domain.nearest_image
+    d = offset(points[pairs[:, 1]] - points[pairs[:, 0]])
+    return pairs[np.hypot(d[:, 0], d[:, 1]) < separation]
 
 
 def _merge_candidates(x_l, ids_l, fluid_l, n_owned, distance):
