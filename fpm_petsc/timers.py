@@ -48,6 +48,8 @@ class StageTimers:
         unless PETSc.Log.begin() was called before the stages ran)."""
         base = self._petsc_base
         counts = {}
+        if not PETSc.Log.isActive():
+            return {name: np.zeros(3) for name in self._petsc}
         for name, (stage, event) in self._petsc.items():
             info = event.getPerfInfo(stage=stage.id)
             now = np.array([info["numMessages"], info["messageLength"], info["numReductions"]])

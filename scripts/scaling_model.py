@@ -1,14 +1,14 @@
 """The model of docs/scaling.md, fitted to scripts/scaling.py's records: the wall seconds of a
 step on the slowest of P ranks with N particles,
 
-    T(N, P) = sum_s f_s + lambda * sum_s c_s * N / P             (compute)
+    T(N, P) = lambda * sum_s t_s(N / P)                          (compute)
             + M(N, P) * alpha + B(N, P) / beta                   (point to point)
             + R(N) * alpha_r * ceil(log2 P)                      (collectives)
             + s * k * N                                          (what every rank does for all)
 
-f_s + c_s n: the CPU seconds of stage s for n particles on one rank, fitted to the one-rank runs
-(f_s >= 0: what a step costs whatever its size, the interpreter's share; c_s per particle, the
-pressure's iterations' growth over the runs' sizes included); lambda: the busiest rank's fluid
+t_s(n): the wall seconds of stage s (the loop's untimed rest one more) for n particles on one
+rank, interpolated in log n between the one-rank runs' seconds per particle, held at the end
+runs' value beyond them (the pressure's iterations' growth over the runs' sizes included); lambda: the busiest rank's fluid
 over the mean (the stages' work is the fluid's); M: the point-to-point messages a rank sends in a
 step, m0 + m1 log2 P fitted to the monitored runs (Open MPI's count: ours, PETSc's and hypre's),
 scaled by the pressure iterations; B = b_g * g, g = kappa sqrt(N / P) the ghosts of the busiest
@@ -44,14 +44,17 @@ def _power_fit(n, y):
     return float(np.exp(log_a)), float(e)
 
 
-def _affine_fit(n, t):
-    """(f, c) >= 0 of t = f + c n, least squares relative to t (each run weighs alike)."""
-    from scipy.optimize import nnls
-
-    n, t = np.asarray(n, float), np.asarray(t, float)
-    weight = 1.0 / np.maximum(t, 1e-12)
-    (f, c), _ = nnls(np.stack([weight, weight * n], axis=1), weight * t)
-    return float(f), float(c)
+def _per_particle(ones):
+    """stage -> (sizes, wall seconds per particle) of the one-rank runs, with "(untimed)" the
+    loop's seconds outside the stages."""
+    n = np.array([r["particles"] for r in ones], dtype=float)
+    stages = sorted(set().union(*(r["per_rank"][0]["wall_s"] for r in ones)))
+    table = {s: np.array([r["per_rank"][0]["wall_s"].get(s, 0.0) for r in ones]) / n
+             for s in stages}
+    table["(untimed)"] = np.array([max(r["per_rank"][0]["step_wall_s"]
+                                       - sum(r["per_rank"][0]["wall_s"].values()), 0.0)
+                                   for r in ones]) / n
+    return n, table
 
 
 class Model:
@@ -61,14 +64,14 @@ class Model:
     def __init__(self, records):
         choices = [pair for r in records for pair in r.get("choose", [])]
         records = [r for r in records if "ranks" in r]
-        ones = sorted((r for r in records if r["ranks"] == 1), key=lambda r: r["particles"])
+        ones = list({r["particles"]: r for r in sorted(
+            (r for r in records if r["ranks"] == 1 and not r.get("monitored")),
+            key=lambda r: r["particles"], reverse=True)}.values())[::-1]  # the first run per N
         monitored = [r for r in records if r.get("monitored") and r["ranks"] > 1]
         if not ones or not monitored:
             raise SystemExit("the model needs one-rank runs and monitored runs on several ranks")
         n = [r["particles"] for r in ones]
-        stages = sorted(set().union(*(r["per_rank"][0]["cpu_s"] for r in ones)))
-        self.compute = {s: _affine_fit(n, [r["per_rank"][0]["cpu_s"].get(s, 0.0) for r in ones])
-                        for s in stages}
+        self.sizes, self.compute = _per_particle(ones)
         self.iterations = _power_fit(n, [_iterations(r) for r in ones])
         self.monitored = monitored
         reference = max(r["particles"] for r in monitored)
@@ -92,24 +95,23 @@ class Model:
         self.widest_ranks = widest["ranks"]
         k, t = np.array(choices, dtype=float).reshape(-1, 2).T
         self.choice_seconds = float(k @ t / (k @ k)) if len(k) else 0.0  # per candidate
-        counted = [r for r in ones if "management_candidates_per_step" in r]
+        counted = sorted((r for r in records if "management_candidates_per_step" in r),
+                         key=lambda r: r["particles"])
         self.candidates = (counted[-1]["management_candidates_per_step"]
                            / counted[-1]["particles"]) if counted else 0.0
 
-    def fixed_seconds(self):
-        """What a step costs each rank whatever its particles (sum of the f_s)."""
-        return sum(f for f, _ in self.compute.values())
-
-    def particle_seconds(self, n):
-        """One core's CPU seconds for the per-particle work of a step of n particles."""
-        return sum(c for _, c in self.compute.values()) * n
+    def stage_seconds(self, n):
+        """stage -> one core's wall seconds for a step of n particles (t_s(n))."""
+        logn = np.log(np.clip(n, self.sizes.min(), self.sizes.max()))
+        return {s: float(np.interp(logn, np.log(self.sizes), c)) * n
+                for s, c in self.compute.items()}
 
     def terms(self, n, p, machine, imbalance=None):
         """Seconds of a step on the slowest of p ranks: compute, messages, bytes, collectives."""
         a, e = self.iterations
         its = a * n ** e / self.reference_iterations  # iterations relative to the fit's runs
         lam = (self.imbalance if imbalance is None else imbalance) if p > 1 else 1.0
-        compute = self.fixed_seconds() + lam * self.particle_seconds(n) / p
+        compute = lam * sum(self.stage_seconds(n / p).values())
         serial = self.choice_seconds * self.candidates * n
         if p == 1:
             return dict(compute=compute, messages=0.0, bytes=0.0, collectives=0.0, serial=0.0)
@@ -131,15 +133,13 @@ def report(records):
     model = Model(records)
     records = [r for r in records if "ranks" in r]
     lines = ["# Scaling model (scripts/scaling.py --model)", ""] + _measured(records) + [
-             "## Compute per stage (one rank): CPU s per step = f + c N", "",
-             "| stage | f (ms per step) | c (us per particle) | share at 1e6 |",
-             "| --- | --- | --- | --- |"]
-    total = model.fixed_seconds() + model.particle_seconds(1e6)
-    for s, (f, c) in sorted(model.compute.items(), key=lambda kv: -kv[1][1]):
-        share = 100 * (f + c * 1e6) / total
-        lines.append(f"| {s} | {1e3 * f:.2f} | {1e6 * c:.3f} | {share:.1f}% |")
-    lines.append(f"| **step** | **{1e3 * model.fixed_seconds():.1f}** | "
-                 f"**{1e6 * model.particle_seconds(1.0):.2f}** | 100% |")
+             "## Compute per stage (one rank): wall us per particle per step", "",
+             "| stage | " + " | ".join(f"N = {n:.0f}" for n in model.sizes) + " |",
+             "| --- |" + " --- |" * len(model.sizes)]
+    for stage, c in sorted(model.compute.items(), key=lambda kv: -kv[1][-1]):
+        lines.append(f"| {stage} | " + " | ".join(f"{1e6 * v:.2f}" for v in c) + " |")
+    total = sum(model.compute.values())
+    lines.append("| **step** | " + " | ".join(f"**{1e6 * v:.2f}**" for v in total) + " |")
     a, e = model.iterations
     lines += ["", f"Pressure iterations per step: {a:.3g} N^{e:+.3f} "
               f"({a * 1e6 ** e:.1f} at 1e6, {a * 1e8 ** e:.1f} at 1e8).", "",

@@ -39,6 +39,16 @@ def test_counting_comm_counts_collectives_messages_and_bytes(comm):
     vec.destroy()
 
 
+def test_timers_reset_and_read_without_petscs_log(comm):
+    """A run's timers (PETSc's log not begun, unless a test before began it) reset and read."""
+    timers = StageTimers()
+    with timers("work"):
+        PETSc.Vec().createMPI((4, None), comm=comm).destroy()
+    timers.reset()
+    assert timers.petsc_traffic()["work"].tolist() == [0, 0, 0]
+    assert timers.seconds == {} and timers.counted == {}
+
+
 def test_timers_count_per_stage(comm):
     PETSc.Log.begin()
     counting = CountingComm(comm)
