@@ -16,7 +16,7 @@ DEBS := python3-petsc4py python3-mpi4py openmpi-bin python3-h5py-mpi python3-mes
 STAMP := $(VENV)/.installed
 SOURCES := setup.py $(wildcard src/*.c src/*.h src/*.pyx)
 
-.PHONY: install demo test bench validate stability study clean check-paraview paraview-debs
+.PHONY: install demo test bench scaling validate stability study clean check-paraview paraview-debs
 
 install: $(STAMP)
 
@@ -48,6 +48,14 @@ test: install
 
 bench: install
 	$(PY) scripts/bench_pressure.py --output out/bench
+
+# docs/scaling.md's runs: a step on 1 and 2 ranks (1e4 to 1e6 particles), the MPI traffic on 2 to 8
+# ranks, management's choice, then the model (out/scaling/scaling.md).
+scaling: install
+	$(PY) scripts/scaling.py --particles 1e4 1e5 1.6e5 1e6 --ranks 1 2 --output out/scaling
+	$(PY) scripts/scaling.py --particles 1e4 1e5 --ranks 2 3 4 8 --monitor --output out/scaling_counts
+	$(PY) scripts/scaling.py --choose 1e3 1e4 1e5 --output out/scaling_counts
+	$(PY) scripts/scaling.py --model --output out/scaling --records out/scaling_counts/scaling.json
 
 validate: install
 	$(PY) scripts/validate.py --output out/validation

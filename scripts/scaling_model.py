@@ -66,7 +66,7 @@ class Model:
         records = [r for r in records if "ranks" in r]
         ones = list({r["particles"]: r for r in sorted(
             (r for r in records if r["ranks"] == 1 and not r.get("monitored")),
-            key=lambda r: r["particles"], reverse=True)}.values())[::-1]  # the first run per N
+            key=lambda r: r["particles"], reverse=True)}.values())[::-1]  # the newest run per N
         monitored = [r for r in records if r.get("monitored") and r["ranks"] > 1]
         if not ones or not monitored:
             raise SystemExit("the model needs one-rank runs and monitored runs on several ranks")
