@@ -222,22 +222,26 @@ def _choose_fills(comm, candidates, separation, merging=(), domain=None):
     distance in a periodic domain), none with a corner in a pair that merges now (the next
     pass fills it). The candidates closer than `separation` are found once (_close_pairs), so
     the choice costs in proportion to the candidates."""
-    every = [(gap, key, point, rank) for rank, (point, gap, key) in gathered(comm, candidates)]
-    every.sort(key=lambda c: (-round(c[0], 12), c[1]))
-    points = np.array([c[2] for c in every], dtype=np.float64).reshape(-1, 2)
-    pairs = _close_pairs(points, separation, domain)
-    pairs = np.concatenate([pairs, pairs[:, ::-1]])
-    pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]
-    start = np.searchsorted(pairs[:, 0], np.arange(len(every) + 1))
-    taken = np.zeros(len(every), dtype=bool)
-    chosen = []
-    for k, (gap, key, point, rank) in enumerate(every):
-        if merging and set(key) & merging:
-            continue
-        if not taken[pairs[start[k]:start[k + 1], 1]].any():
-            taken[k] = True
-            chosen.append((point, gap, key, rank, len(chosen)))
-    return chosen
+    mine = (np.array([c[0] for c in candidates], dtype=np.float64).reshape(-1, 2),
+            np.array([c[1] for c in candidates], dtype=np.float64),
+            np.array([c[2] for c in candidates], dtype=np.int64).reshape(-1, 3))
+    every = gathered(comm, [mine])  # [(rank, (points, gaps, keys))]: one array each per rank
+    points, gaps, keys = (np.concatenate([part[k] for _, part in every]) for k in range(3))
+    ranks = np.concatenate([np.full(len(part[1]), rank) for rank, part in every])
+    rounded = np.array([round(float(g), 12) for g in gaps])
+    order = np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0], -rounded))
+    points, gaps, keys, ranks = points[order], gaps[order], keys[order], ranks[order]
+    blocked = np.isin(keys, np.fromiter(merging, np.int64, len(merging))).any(axis=1)
+    later, earlier = _close_pairs(points, separation, domain).T[::-1]  # earlier < later
+    taken = ~blocked  # right where no earlier candidate is close; the rest decided in order
+    by_later = np.argsort(later, kind="stable")
+    later, earlier = later[by_later], earlier[by_later]
+    start = np.searchsorted(later, np.arange(len(points) + 1))
+    for k in np.unique(later):
+        if taken[k]:
+            taken[k] = not taken[earlier[start[k]:start[k + 1]]].any()
+    return [(points[k], float(gaps[k]), tuple(int(i) for i in keys[k]), int(ranks[k]), n)
+            for n, k in enumerate(np.flatnonzero(taken))]
 
 
 def _close_pairs(points, separation, domain=None):
