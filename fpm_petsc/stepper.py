@@ -18,7 +18,7 @@ import numpy as np
 
 from .diagnostics import VOLUME_EDGE
 from .geometry import FLUID
-from .kernels.taylor import linear_fits, weight
+from .kernels.taylor import linear_fits, value_weights
 from .parallel import (RCB, first_given, global_count, global_max, global_sum, migrate,
                        needs_rebalance)
 from .pressure import PoissonSystem
@@ -391,10 +391,8 @@ def _interpolation_rows(rows, view, weak, ph):
     entries, owner = nbrs.entries(weak)
     j, i = nbrs.idx[entries], weak[owner]
     d = (view.x[j] - view.x[i]) / ph.h
-    coef, ok = linear_fits(d, owner, len(weak), ph.alpha, ph.fallback_eigenvalue)
-    w = weight((d * d).sum(axis=1), ph.alpha)  # the weighted mean where there is no fit
-    mean = w / np.maximum(np.bincount(owner, weights=w, minlength=len(weak)), 1e-300)[owner]
-    coupling.data[entries] = np.where(ok[owner], coef[:, 0], mean)  # coupling's CSR is nbrs'
+    coupling.data[entries] = value_weights(d, owner, len(weak), ph.alpha,
+                                           ph.fallback_eigenvalue)  # coupling's CSR is nbrs'
     rows.c_lap[weak] = 0.0
     rows.c_neu[weak] = 0.0
 

@@ -31,7 +31,8 @@ from scipy.spatial import cKDTree
 
 from ..domain import image_shifts
 from ..geometry import FLUID, nearest_wall
-from ..kernels.taylor import linear_fits, weight
+from ..kernels import get as kernels
+from ..kernels.taylor import value_weights
 from ..parallel import gathered, global_count
 from ..surface import SURFACE_TOLERANCE, beyond_surface
 from .base import Part
@@ -296,22 +297,14 @@ def _choose_pairs(comm, candidates):
 def _interpolate(points, x_l, fluid_l, v_l, p_l, physics):
     """v and p at `points` by the weighted linear least-squares fit f(y) = f0 + g.(y - x) of the
     fluid particles within h (the weighted mean of them where the fit is degenerate), all points
-    at once (taylor.linear_fits)."""
+    at once (taylor.value_weights)."""
     n = len(points)
-    if not n:
-        return np.zeros((n, 2)), np.zeros(n)
     fluid = np.flatnonzero(fluid_l)
-    near = cKDTree(x_l[fluid]).query_ball_point(points, physics.h)
-    owner = np.repeat(np.arange(n), [len(k) for k in near])
-    neighbour = fluid[np.concatenate([np.asarray(k, dtype=np.int64) for k in near])]
+    ptr, idx = kernels().neighbours_of(x_l[fluid], points.reshape(-1, 2), physics.h)
+    owner = np.repeat(np.arange(n), np.diff(ptr))
+    neighbour = fluid[idx]
     d = (x_l[neighbour] - points[owner]) / physics.h
-    values = np.column_stack([v_l[neighbour], p_l[neighbour]])
-    coef, ok = linear_fits(d, owner, n, physics.alpha, physics.fallback_eigenvalue)
-    fitted = np.zeros((n, 3))
-    np.add.at(fitted, owner, coef[:, :1] * values)  # f0: the fit's value at the point
-    w = weight((d * d).sum(axis=1), physics.alpha)
-    mean = np.zeros((n, 3))
-    np.add.at(mean, owner, w[:, None] * values)
-    mean /= np.maximum(np.bincount(owner, weights=w, minlength=n), 1e-300)[:, None]
-    value = np.where(ok[:, None], fitted, mean)
+    c = value_weights(d, owner, n, physics.alpha, physics.fallback_eigenvalue)
+    value = np.zeros((n, 3))
+    np.add.at(value, owner, c[:, None] * np.column_stack([v_l[neighbour], p_l[neighbour]]))
     return value[:, :2], value[:, 2]

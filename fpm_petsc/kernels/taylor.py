@@ -45,3 +45,13 @@ def linear_fits(d, owner, n_rows, alpha, floor, constant=True):
     scale = np.where(ok, 1.0 / np.where(ok, total, 1.0), 0.0)
     coef = np.einsum("eij,ej->ei", np.linalg.inv(a)[owner], m) * (w * scale[owner])[:, None]
     return coef, ok
+
+
+def value_weights(d, owner, n_rows, alpha, floor):
+    """Per entry, the weight of its value in its row's value at the row's point: the f0 column
+    of the row's linear fit (linear_fits) where it has one, else the weighted mean's
+    w_j / sum_j w_j (too few or collinear neighbours): the value is sum_j c_j f_j."""
+    coef, ok = linear_fits(d, owner, n_rows, alpha, floor)
+    w = weight((d * d).sum(axis=1), alpha)
+    mean = w / np.maximum(np.bincount(owner, weights=w, minlength=n_rows), 1e-300)[owner]
+    return np.where(ok[owner], coef[:, 0], mean)
