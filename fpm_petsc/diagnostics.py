@@ -65,9 +65,8 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     shape = held if held is not None else geometry(comm, state, view, physics.spacing, sigma)
     fluid_neighbours = view.count_neighbours(view.fluid_l)[fluid]
     front = x[fluid_neighbours >= FRONT_NEIGHBOURS, 0]
-    largest = global_maxima(comm, [_largest(np.linalg.norm(v, axis=1)), _largest(x[:, 0]),
-                                   _largest(x[:, 1]), _largest(front), _largest(-x[:, 0]),
-                                   _largest(-x[:, 1])])
+    largest = global_maxima(comm, [np.linalg.norm(v, axis=1), x[:, 0], x[:, 1], front,
+                                   -x[:, 0], -x[:, 1]])
     return {
         "n_fluid": n,
         "kinetic_energy": kinetic,
@@ -82,11 +81,6 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
         "total_energy": kinetic + potential + shape["surface_energy"],
         "dissipation_rate": rate, "mass": total_mass,
     }
-
-
-def _largest(values):
-    """The largest of this rank's values; -inf where it has none."""
-    return float(values.max()) if values.size else -np.inf
 
 
 def geometry(comm, state, view, spacing, sigma):

@@ -17,9 +17,11 @@ def global_sum(comm, value):
     return float(total) if total.ndim == 0 else total
 
 
-def global_maxima(comm, values):
-    """Elementwise largest over ranks of a 1D array of the same length on every rank."""
-    return allreduce_array(comm, values, MPI.MAX)
+def global_maxima(comm, arrays, empty=-np.inf):
+    """The largest element of each array over all ranks, in one reduction; `empty` for one
+    that no rank has an element of."""
+    local = [np.max(a) if np.size(a) else empty for a in arrays]
+    return allreduce_array(comm, local, MPI.MAX)
 
 
 def global_count(comm, count):
@@ -30,16 +32,12 @@ def global_count(comm, count):
 
 def global_max(comm, values, empty=-np.inf):
     """Largest element over all ranks; `empty` where no rank has any."""
-    values = np.asarray(values)
-    local = values.max() if values.size else empty
-    return comm.allreduce(float(local), op=MPI.MAX)
+    return float(global_maxima(comm, [values], empty)[0])
 
 
 def global_min(comm, values, empty=np.inf):
     """Smallest element over all ranks; `empty` where no rank has any."""
-    values = np.asarray(values)
-    local = values.min() if values.size else empty
-    return comm.allreduce(float(local), op=MPI.MIN)
+    return -float(global_maxima(comm, [-np.asarray(values)], -empty)[0])
 
 
 def global_any(comm, flag):
