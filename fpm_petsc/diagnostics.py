@@ -30,6 +30,7 @@ from .surface import SURFACE_TOLERANCE, beyond_surface
 COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
            "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
            "y_min", "y_max", "front_x", "volume", "pressure_iterations", "pressure_residual",
+           "viscous_iterations",
            "fallback_rows", "particles_added", "particles_removed", "particles_entered",
            "particles_left", "particles_clamped", "filter_damping", "potential_energy",
            "surface_energy", "dissipated_energy", "total_energy", "divergence_max",

@@ -111,7 +111,10 @@ SECTIONS = {
         _f("max_dt", "float", 1e-3, low=0.0, low_open=True),
         _f("dt", "float", None, low=0.0, low_open=True, help="a fixed step (still checked)"),
         _f("viscous_factor", "float", 0.5, low=0.0, low_open=True,
-           help="dt <= factor / (nu max |Laplacian diagonal|)"),
+           help="dt <= factor / (nu max |Laplacian diagonal|) (explicit viscosity)"),
+        _f("viscosity", "str", "explicit", choices=("explicit", "implicit"),
+           help="explicit: v* += dt nu Lap v under the viscous limit; implicit: v* from "
+                "(I - dt nu Lap) v* = v, one sparse solve a step and no viscous limit"),
         _f("capillary_factor", "float", 0.2, low=0.0, low_open=True,
            help="dt <= factor sqrt(rho h^3 / (2 pi sigma))"),
         _f("min_dt", "float", 1e-9, low=0.0, low_open=True, help="a run forced below it stops"),

@@ -150,6 +150,7 @@ class Simulation:
                    n_free_surface=info.n_free_surface,
                    pressure_iterations=info.pressure_iterations,
                    pressure_residual=info.pressure_residual,
+                   viscous_iterations=info.viscous_iterations,
                    fallback_rows=info.fallback_rows, dissipated_energy=self.dissipated,
                    divergence_max=info.divergence_max, divergence_rms=info.divergence_rms,
                    filter_damping=info.filter_damping,

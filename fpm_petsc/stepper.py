@@ -53,6 +53,7 @@ class StepInfo:
     pressure_iterations: int = 0
     pressure_residual: float = 0.0
     pressure_converged: bool = True
+    viscous_iterations: int = 0  # of the implicit viscous solve (0: explicit viscosity)
     n_free_surface: int = 0
     fallback_rows: int = 0
     particles_added: int = 0  # by management (fills)

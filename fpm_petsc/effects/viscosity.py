@@ -3,6 +3,12 @@ the bulk and, on free-surface particles, the paper's joint fit of u and v with t
 zero-tangential-stress row (section 4.2); the viscous normal stress 2 mu n . grad(v*) . n in the
 free surface's Dirichlet pressure; and the time-step limit dt <= factor / (nu max |L_ii|).
 
+With `time.viscosity = "implicit"` the step is backward Euler instead: (I - dt nu L) v* = v, L
+the same operator (the joint fit on the surface couples u and v), one sparse solve a step
+(PETSc KSP under the options prefix fpm_viscosity_, GMRES with block-Jacobi ILU by default) and
+no viscous limit on dt; |1 / (1 - dt nu lambda)| <= 1 for every eigenvalue lambda of L with
+Re lambda <= 0, whatever dt.
+
 On the free surface the one-sided WLS Laplacian is anti-diffusive (docs/design-notes.md: it
 broke the square drop); fitting u and v together with t . (grad v + grad v^T) . n = 0 appended
 keeps every step's matrix free of growing modes and leaves rigid rotation stress-free.
@@ -11,33 +17,48 @@ The joint normal matrix is A = diag(M, M) + s s^T (M the moment matrix of the ro
 row), so A^{-1} follows from M^{-1} by Sherman-Morrison, for all surface rows at once.
 """
 import numpy as np
+import scipy.sparse as sp
 
 from ..geometry import FLUID
 from ..kernels.taylor import monomials, weight
-from ..parallel import global_max
+from ..parallel import ComponentHalo, global_max
+from ..pressure.krylov import KrylovSolver
+from ..pressure.system import PoissonSystem
 from .base import Part
 
 _LAP = np.array([0.0, 0.0, 1.0, 0.0, 1.0])  # xx + yy among the 5 scaled unknowns (2D)
+IMPLICIT_PREFIX = "fpm_viscosity_"
+IMPLICIT_OPTIONS = {"ksp_type": "gmres", "pc_type": "bjacobi", "sub_pc_type": "ilu",
+                    "reuse_preconditioner": False}
+IMPLICIT_RTOL = 1e-10  # of the viscous solve: far below the step's own error
 
 
 class Viscosity(Part):
     name = "viscosity"
     stages = {"accelerate": "viscosity"}
 
-    def __init__(self, comm, mu, viscous_factor, physics):
+    def __init__(self, comm, mu, viscous_factor, physics, implicit=False):
         self.comm = comm
         self.mu = mu
         self.viscous_factor = viscous_factor
         self.physics = physics
         self.laplacian_diagonal = None  # largest |L_ii| over the fluid of the last stencils
         self.dissipation = None  # this rank's share of the last step's dissipation rate
+        self.solver = KrylovSolver(comm, rtol=IMPLICIT_RTOL, options=IMPLICIT_OPTIONS,
+                                   prefix=IMPLICIT_PREFIX) if implicit else None
+        self.solve_info = None  # the last implicit solve's SolveInfo
 
     @classmethod
     def from_scene(cls, scene, setup):
         mu = scene.fluid["viscosity"]
-        return cls(setup.comm, mu, scene.time["viscous_factor"], setup.physics) if mu > 0 else None
+        if mu <= 0:
+            return None
+        return cls(setup.comm, mu, scene.time["viscous_factor"], setup.physics,
+                   implicit=scene.time["viscosity"] == "implicit")
 
     def on_stencils(self, state, view, ops):
+        if self.solver:
+            return  # no limit to compute
         fluid = view.active & (state["kind"] == FLUID)
         self.laplacian_diagonal = global_max(self.comm, np.abs(ops.laplacian.diagonal()[fluid]),
                                              empty=0.0)
@@ -50,19 +71,38 @@ class Viscosity(Part):
 
     def accelerate(self, flow):
         """v* += dt (mu / rho) Lap v, the joint surface fit on the free surface (robust
-        fallback rows, whose Laplacian is dropped, excluded)."""
+        fallback rows, whose Laplacian is dropped, excluded); implicit: v* from
+        (I - dt (mu / rho) Lap) v* = v* so far, the boundary particles' velocities held."""
         ph, state, ops = self.physics, flow.state, flow.ops
         v_l = flow.viscous_velocity_l()
         surface = state["free_surface"] & (ops.min_eig >= ph.fallback_eigenvalue)
         rows = np.flatnonzero(surface)
-        lap = viscous_laplacian(ops.laplacian, flow.view.x, flow.view.neighbours, rows,
-                                state["normal"][rows], ph.h, ph.alpha, v_l)
-        flow.v_star[flow.fluid] += flow.dt * self.mu / ph.rho * lap[flow.fluid]
+        fit = surface_laplacians(flow.view.x, flow.view.neighbours, rows, state["normal"][rows],
+                                 ph.h, ph.alpha) if len(rows) else None
+        dt_nu = flow.dt * self.mu / ph.rho
+        if self.solver:
+            known = np.where(flow.fluid[:, None], flow.v_star, v_l[:state.n])
+            system = implicit_system(ops.laplacian, rows, fit, flow.fluid, dt_nu, known,
+                                     ComponentHalo(flow.view.halo, 2))
+            x, self.solve_info = self.solver.solve(system, known.reshape(-1))
+            flow.v_star[flow.fluid] = x.reshape(-1, 2)[flow.fluid]
+        else:
+            lap = viscous_laplacian(ops.laplacian, rows, fit, v_l)
+            flow.v_star[flow.fluid] += dt_nu * lap[flow.fluid]
         self.dissipation = dissipation_share(state, 2 * self.mu * strain_squared(ops, v_l),
                                              ph.rho)
 
     def report(self, state, info):
         info.dissipation = self.dissipation
+        if self.solve_info:
+            info.viscous_iterations = self.solve_info.iterations
+
+    def health(self, state):
+        info = self.solve_info
+        if info and not info.converged:
+            return (f"the implicit viscous solve did not converge ({info.reason} after "
+                    f"{info.iterations} iterations, residual {info.residual:.2e})")
+        return None
 
     def pressure_conditions(self, flow, conditions):
         """p += 2 mu n . grad(v*) . n on the free surface (the viscous normal stress)."""
@@ -130,19 +170,79 @@ def surface_laplacians(x_local, neighbours, rows, normals, h, alpha):
     return (owner, idx[entry], *coefficients)
 
 
-def viscous_laplacian(laplacian, x_local, neighbours, surface_rows, normals, h, alpha, v_local):
-    """Lap v (n_owned, 2): the plain WLS Laplacian off the surface, the joint fit on it."""
+def viscous_laplacian(laplacian, surface_rows, surface_fit, v_local):
+    """Lap v (n_owned, 2): the plain WLS Laplacian off the surface, the joint fit on it
+    (`surface_fit`: surface_laplacians of the rows `surface_rows`, or None where there are
+    none)."""
     lap = laplacian @ v_local
-    if len(surface_rows) == 0:
+    if surface_fit is None:
         return lap
-    owner, j, uu, uv, vu, vv = surface_laplacians(x_local, neighbours, surface_rows, normals,
-                                                  h, alpha)
+    owner, j, uu, uv, vu, vv = surface_fit
     rows = np.asarray(surface_rows, dtype=np.int64)
     du, dv = (v_local[j] - v_local[rows[owner]]).T
     lap[rows] = np.stack([np.bincount(owner, weights=uu * du + uv * dv, minlength=len(rows)),
                           np.bincount(owner, weights=vu * du + vv * dv, minlength=len(rows))],
                          axis=1)
     return lap
+
+
+def implicit_system(laplacian, surface_rows, surface_fit, fluid, dt_nu, v_known, halo):
+    """(I - C) x = d for the backward-Euler viscous step of the owned particles, x the
+    velocities interleaved (u_0, v_0, u_1, ...) on `halo` (a ComponentHalo of width 2): on a
+    fluid row (1 - A_rr) x_r - sum_{s != r} A_rs x_s = v_r with A = dt nu Lap (the rows of
+    viscous_laplacian: Lap u_i = sum_j L_ij u_j off the surface, sum_j c_uu (u_j - u_i) +
+    c_uv (v_j - v_i) on it), divided by 1 - A_rr; on every other row x_r = v_r, the boundary
+    particle's velocity as the viscous term sees it. v_known (n_owned, 2): v* so far on the
+    fluid, the boundary particles' velocities elsewhere."""
+    n, n_local = laplacian.shape
+    bulk = fluid.copy()
+    bulk[surface_rows] = False
+    diagonal = np.where(bulk, laplacian.diagonal(), 0.0).repeat(2)
+    coupling = _interleaved_rows(laplacian, bulk, 2 * n_local)
+    if surface_fit is not None:
+        owner, k, uu, uv, vu, vv = surface_fit
+        rows = np.asarray(surface_rows, dtype=np.int64)
+        on = fluid[rows[owner]]
+        owner, i, k = owner[on], rows[owner[on]], k[on]
+        entries_r, entries_c, entries_v = [], [], []
+        for r, c, coefficient in ((0, 0, uu), (0, 1, uv), (1, 0, vu), (1, 1, vv)):
+            coefficient = coefficient[on]
+            entries_r.append(2 * i + r)
+            entries_c.append(2 * k + c)  # c x_j; the -c x_i on the row's own u_i or v_i
+            entries_v.append(coefficient)
+            total = np.bincount(owner, weights=coefficient, minlength=len(rows))
+            if r == c:
+                diagonal[2 * rows + r] -= total
+            else:
+                entries_r.append(2 * rows + r)
+                entries_c.append(2 * rows + c)
+                entries_v.append(-total)
+        coupling = coupling + sp.csr_matrix(
+            (np.concatenate(entries_v), (np.concatenate(entries_r), np.concatenate(entries_c))),
+            shape=coupling.shape)
+    scale = 1.0 / (1.0 - dt_nu * diagonal)
+    coupling.data *= np.repeat(dt_nu * scale, np.diff(coupling.indptr))
+    return PoissonSystem(coupling=coupling,
+                         rhs=scale * np.asarray(v_known, dtype=np.float64).reshape(-1), halo=halo)
+
+
+def _interleaved_rows(matrix, rows_kept, n_columns):
+    """The CSR matrix whose rows 2i and 2i + 1 are row i of `matrix` (canonical CSR) without
+    its diagonal entry, on the columns 2j and 2j + 1 (empty where rows_kept[i] is False)."""
+    row_of = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
+    keep = rows_kept[row_of] & (matrix.indices != row_of)
+    counts = np.bincount(row_of[keep], minlength=matrix.shape[0])
+    columns, data = matrix.indices[keep], matrix.data[keep]
+    starts = np.cumsum(counts) - counts
+    twice = np.repeat(counts, 2)
+    # the entries of row i twice over: positions starts[i] .. starts[i] + counts[i] - 1
+    first = np.repeat(np.repeat(starts, 2), twice)
+    offset = np.arange(twice.sum()) - np.repeat(np.cumsum(twice) - twice, twice)
+    taken = first + offset
+    parity = np.repeat(np.tile([0, 1], len(counts)), twice)
+    indptr = np.concatenate([[0], np.cumsum(twice)])
+    return sp.csr_matrix((data[taken], 2 * columns[taken] + parity, indptr),
+                         shape=(2 * matrix.shape[0], n_columns))
 
 
 def dissipation_share(state, density, rho):

@@ -113,6 +113,31 @@ class Halo:
         self._sf.destroy()
 
 
+
+class ComponentHalo:
+    """The halo of a vector field whose components are separate unknowns, interleaved: the
+    unknown k * width + c is component c of local particle k (owned first, then ghosts), so
+    that a system over (u_0, v_0, u_1, v_1, ...) is solved with the particles' own ghosts."""
+
+    def __init__(self, halo, width):
+        self.halo, self.width = halo, int(width)
+        self.comm = halo.comm
+        self.n_owned = halo.n_owned * self.width
+        self.offset = halo.offset * self.width
+        self.n_global = halo.n_global * self.width
+        self.owned_ids = None
+        components = np.arange(self.width, dtype=np.int64)
+        self.ghost_global = (halo.ghost_global[:, None] * self.width + components).reshape(-1)
+
+    def exchange(self, owned):
+        """The ghosts' unknowns for the owned unknowns (n_owned,) (collective)."""
+        owned = np.asarray(owned).reshape(self.halo.n_owned, self.width)
+        return self.halo.exchange(owned).reshape(-1)
+
+    def extend(self, owned):
+        """The owned unknowns followed by the ghosts' (collective)."""
+        return np.concatenate([np.asarray(owned), self.exchange(owned)])
+
 def _distance_to_box(x, box):
     """Euclidean distance of each point x (n, dim) to the box [box[0], box[1]]."""
     gap = np.maximum(0.0, np.maximum(box[0] - x, x - box[1]))
