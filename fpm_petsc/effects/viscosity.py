@@ -84,8 +84,8 @@ class Viscosity(Part):
             known = np.where(flow.fluid[:, None], flow.v_star, v_l[:state.n])
             system = implicit_system(ops.laplacian, rows, fit, flow.fluid, dt_nu, known,
                                      ComponentHalo(flow.view.halo, 2))
-            x, self.solve_info = self.solver.solve(system, known.reshape(-1))
-            flow.v_star[flow.fluid] = x.reshape(-1, 2)[flow.fluid]
+            x, self.solve_info = self.solver.solve(system, known.T.reshape(-1))
+            flow.v_star[flow.fluid] = x.reshape(2, -1).T[flow.fluid]
         else:
             lap = viscous_laplacian(ops.laplacian, rows, fit, v_l)
             flow.v_star[flow.fluid] += dt_nu * lap[flow.fluid]
@@ -187,9 +187,9 @@ def viscous_laplacian(laplacian, surface_rows, surface_fit, v_local):
 
 
 def implicit_system(laplacian, surface_rows, surface_fit, fluid, dt_nu, v_known, halo):
-    """(I - C) x = d for the backward-Euler viscous step of the owned particles, x the
-    velocities interleaved (u_0, v_0, u_1, ...) on `halo` (a ComponentHalo of width 2): on a
-    fluid row (1 - A_rr) x_r - sum_{s != r} A_rs x_s = v_r with A = dt nu Lap (the rows of
+    """(I - C) x = d for the backward-Euler viscous step of the owned particles, x their
+    velocities in blocks (u_0 .. u_n-1, v_0 .. v_n-1) on `halo` (a ComponentHalo of width 2):
+    on a fluid row (1 - A_rr) x_r - sum_{s != r} A_rs x_s = v_r with A = dt nu Lap (the rows of
     viscous_laplacian: Lap u_i = sum_j L_ij u_j off the surface, sum_j c_uu (u_j - u_i) +
     c_uv (v_j - v_i) on it), divided by 1 - A_rr; on every other row x_r = v_r, the boundary
     particle's velocity as the viscous term sees it. v_known (n_owned, 2): v* so far on the
@@ -197,52 +197,48 @@ def implicit_system(laplacian, surface_rows, surface_fit, fluid, dt_nu, v_known,
     n, n_local = laplacian.shape
     bulk = fluid.copy()
     bulk[surface_rows] = False
-    diagonal = np.where(bulk, laplacian.diagonal(), 0.0).repeat(2)
-    coupling = _interleaved_rows(laplacian, bulk, 2 * n_local)
+    off = _bulk_rows(laplacian, bulk)  # L_ij, j != i, on the bulk rows
+    diagonal = np.tile(np.where(bulk, laplacian.diagonal(), 0.0), 2)
+    coupling = sp.csr_matrix((np.concatenate([off.data, off.data]),
+                              np.concatenate([off.indices, off.indices + n_local]),
+                              np.concatenate([off.indptr, off.indptr[1:] + off.nnz])),
+                             shape=(2 * n, 2 * n_local))  # the same rows for u and for v
     if surface_fit is not None:
         owner, k, uu, uv, vu, vv = surface_fit
         rows = np.asarray(surface_rows, dtype=np.int64)
         on = fluid[rows[owner]]
         owner, i, k = owner[on], rows[owner[on]], k[on]
-        entries_r, entries_c, entries_v = [], [], []
+        entry_rows, entry_cols, entry_values = [], [], []
         for r, c, coefficient in ((0, 0, uu), (0, 1, uv), (1, 0, vu), (1, 1, vv)):
             coefficient = coefficient[on]
-            entries_r.append(2 * i + r)
-            entries_c.append(2 * k + c)  # c x_j; the -c x_i on the row's own u_i or v_i
-            entries_v.append(coefficient)
+            entry_rows.append(r * n + i)
+            entry_cols.append(c * n_local + k)  # c x_j; the -c x_i on the row's own u_i or v_i
+            entry_values.append(coefficient)
             total = np.bincount(owner, weights=coefficient, minlength=len(rows))
             if r == c:
-                diagonal[2 * rows + r] -= total
+                diagonal[r * n + rows] -= total
             else:
-                entries_r.append(2 * rows + r)
-                entries_c.append(2 * rows + c)
-                entries_v.append(-total)
+                entry_rows.append(r * n + rows)
+                entry_cols.append(c * n_local + rows)
+                entry_values.append(-total)
         coupling = coupling + sp.csr_matrix(
-            (np.concatenate(entries_v), (np.concatenate(entries_r), np.concatenate(entries_c))),
-            shape=coupling.shape)
+            (np.concatenate(entry_values), (np.concatenate(entry_rows),
+                                            np.concatenate(entry_cols))), shape=coupling.shape)
     scale = 1.0 / (1.0 - dt_nu * diagonal)
     coupling.data *= np.repeat(dt_nu * scale, np.diff(coupling.indptr))
     return PoissonSystem(coupling=coupling,
-                         rhs=scale * np.asarray(v_known, dtype=np.float64).reshape(-1), halo=halo)
+                         rhs=scale * np.asarray(v_known, dtype=np.float64).T.reshape(-1),
+                         halo=halo)
 
 
-def _interleaved_rows(matrix, rows_kept, n_columns):
-    """The CSR matrix whose rows 2i and 2i + 1 are row i of `matrix` (canonical CSR) without
-    its diagonal entry, on the columns 2j and 2j + 1 (empty where rows_kept[i] is False)."""
+def _bulk_rows(matrix, rows_kept):
+    """`matrix` (canonical CSR) without its diagonal entries, its rows emptied where rows_kept
+    is False."""
     row_of = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
     keep = rows_kept[row_of] & (matrix.indices != row_of)
-    counts = np.bincount(row_of[keep], minlength=matrix.shape[0])
-    columns, data = matrix.indices[keep], matrix.data[keep]
-    starts = np.cumsum(counts) - counts
-    twice = np.repeat(counts, 2)
-    # the entries of row i twice over: positions starts[i] .. starts[i] + counts[i] - 1
-    first = np.repeat(np.repeat(starts, 2), twice)
-    offset = np.arange(twice.sum()) - np.repeat(np.cumsum(twice) - twice, twice)
-    taken = first + offset
-    parity = np.repeat(np.tile([0, 1], len(counts)), twice)
-    indptr = np.concatenate([[0], np.cumsum(twice)])
-    return sp.csr_matrix((data[taken], 2 * columns[taken] + parity, indptr),
-                         shape=(2 * matrix.shape[0], n_columns))
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(row_of[keep],
+                                                        minlength=matrix.shape[0]))])
+    return sp.csr_matrix((matrix.data[keep], matrix.indices[keep], indptr), shape=matrix.shape)
 
 
 def dissipation_share(state, density, rho):

@@ -75,9 +75,8 @@ class PoissonSystem:
         """(indptr, global column indices, values) of I - C for this rank's rows, each row's
         diagonal last, int32 indices: the rows of the distributed PETSc matrix."""
         c = self.coupling
-        local_to_global = np.concatenate(
-            [self.halo.offset + np.arange(self.n_owned, dtype=np.int64), self.halo.ghost_global])
-        return kernels(backend).global_csr(c.indptr, c.indices, c.data, local_to_global,
+        return kernels(backend).global_csr(c.indptr, c.indices, c.data,
+                                           self.halo.local_to_global(),
                                            self.halo.offset)
 
 
