@@ -165,6 +165,22 @@ def _other_cut(comm, shape, n_side):
     return dataclasses.replace(turned, axis=1 - turned.axis)
 
 
+def _as_the_same_particles(comm, first, other):
+    """`other` (a cloud of as many particles) with its ids that `first` lacks relabelled to
+    `first`'s ids that it lacks (in order): the kept preconditioner sees the same particles,
+    moved (the random clouds of other seeds keep a few particles the first has not, and a new
+    particle makes it set up again at once)."""
+    ids_first = np.concatenate(comm.allgather(first.system.halo.owned_ids))
+    ids_other = np.concatenate(comm.allgather(other.system.halo.owned_ids))
+    assert len(ids_first) == len(ids_other)
+    new, gone = np.setdiff1d(ids_other, ids_first), np.setdiff1d(ids_first, ids_other)
+    owned = np.array(other.system.halo.owned_ids)
+    relabel = np.isin(owned, new)
+    owned[relabel] = gone[np.searchsorted(new, owned[relabel])]
+    other.system.halo.owned_ids = owned
+    return other
+
+
 def test_kept_preconditioner_follows_the_particles(comm):
     # The next step's system: the particles moved a little (another jitter) and, on several
     # ranks, to other ranks and rows; the kept preconditioner finds their rows by id.
@@ -181,11 +197,11 @@ def test_kept_preconditioner_follows_the_particles(comm):
 
 
 def test_a_new_preconditioner_once_the_iterations_grow(comm):
-    # Another random cloud (other jitters, some other ids): the kept preconditioner still
+    # Another random cloud (other jitters) of the same particles: the kept preconditioner still
     # converges to the same pressure, but with more than REUSE_MARGIN more iterations; the
     # next solve (of another size) sets up a new one.
     first = poisson_case(comm, "disk", 41, seed=1)
-    other = poisson_case(comm, "disk", 41, seed=2)
+    other = _as_the_same_particles(comm, first, poisson_case(comm, "disk", 41, seed=2))
     solver = make_solver("krylov", comm, rtol=1e-11)
     _, info_first = solver.solve(first.system, np.zeros(first.system.n_owned))
     p, info = solver.solve(other.system, np.zeros(other.system.n_owned))
@@ -201,7 +217,7 @@ def test_a_new_preconditioner_once_the_iterations_grow(comm):
 
 def test_a_solve_the_kept_preconditioner_fails_is_done_again(comm):
     first = poisson_case(comm, "disk", 41, seed=1)
-    other = poisson_case(comm, "disk", 41, seed=2)
+    other = _as_the_same_particles(comm, first, poisson_case(comm, "disk", 41, seed=2))
     _, fresh = _solve(other, "krylov")
     limit = fresh.iterations + 3  # less than the kept preconditioner needs (previous test)
     solver = make_solver("krylov", comm, rtol=1e-11, max_iterations=limit)
@@ -220,13 +236,25 @@ def test_a_stale_preconditioner_is_given_up_on_at_its_iteration_limit(comm, monk
     monkeypatch.setattr(krylov, "STALE_FACTOR", 1)
     monkeypatch.setattr(krylov, "STALE_EXTRA", 0)
     first = poisson_case(comm, "disk", 41, seed=1)
-    other = poisson_case(comm, "disk", 41, seed=2)
+    other = _as_the_same_particles(comm, first, poisson_case(comm, "disk", 41, seed=2))
     _, fresh = _solve(other, "krylov")
     solver = make_solver("krylov", comm, rtol=1e-11)
     _, info_first = solver.solve(first.system, np.zeros(first.system.n_owned))
     p, info = solver.solve(other.system, np.zeros(other.system.n_owned))
     assert info.converged and info.residual <= 1e-11 and solver.setups == 2
     assert info.iterations == info_first.iterations + fresh.iterations
+
+
+def test_a_new_particle_sets_the_preconditioner_up_at_once(comm):
+    # The cloud of another seed has a few particles the first has not (and lacks a few): the
+    # solve sets up a new preconditioner before it starts, as many iterations as a fresh one.
+    first = poisson_case(comm, "disk", 41, seed=1)
+    other = poisson_case(comm, "disk", 41, seed=3)
+    solver = make_solver("krylov", comm, rtol=1e-11)
+    solver.solve(first.system, np.zeros(first.system.n_owned))
+    _, info = solver.solve(other.system, np.zeros(other.system.n_owned))
+    _, fresh = _solve(other, "krylov")
+    assert solver.setups == 2 and info.iterations == fresh.iterations
 
 
 def test_without_reuse_every_solve_sets_up_its_preconditioner(comm):

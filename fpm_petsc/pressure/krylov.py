@@ -1,8 +1,11 @@
 """The global pressure solve: I - C as a distributed PETSc matrix, solved with KSP.
 
-GMRES with BoomerAMG (HMIS coarsening, ext+i interpolation, P_max 4, strong threshold 0.5: all
-converged on this nonsymmetric matrix while planning) and right preconditioning, so that the
-tolerance bounds the true residual: ||d - (I - C) p||_2 <= rtol ||d||_2. Any KSP or PC can be
+GMRES with BoomerAMG (HMIS coarsening, ext+i interpolation, P_max 4: all converged on this
+nonsymmetric matrix while planning; strong threshold 0.25, hypre's choice for 2D, and
+l1-scaled symmetric Gauss-Seidel smoothing, robust on any number of ranks: 6 iterations a step
+and 24.7 CPU us per particle a step on the dam break at 1e5 particles against 8 and 28.1 with
+the planning's 0.5 and symmetric SOR/Jacobi; docs/benchmark.md) and right preconditioning, so
+that the tolerance bounds the true residual: ||d - (I - C) p||_2 <= rtol ||d||_2. Any KSP or PC can be
 chosen through the options database under the prefix `fpm_pressure_`
 (e.g. -fpm_pressure_ksp_type bcgs); the command line wins over the scene, the scene over these
 defaults.
@@ -43,10 +46,15 @@ DEFAULT_OPTIONS = {
     "pc_hypre_boomeramg_coarsen_type": "HMIS",
     "pc_hypre_boomeramg_interp_type": "ext+i",
     "pc_hypre_boomeramg_P_max": "4",
-    "pc_hypre_boomeramg_strong_threshold": "0.5",
+    "pc_hypre_boomeramg_strong_threshold": "0.25",
+    "pc_hypre_boomeramg_relax_type_all": "l1-Gauss-Seidel",
 }
 REUSE_MARGIN = 2  # iterations beyond the fewest since the set-up that call for a new one
 STALE_FACTOR, STALE_EXTRA = 3, 5  # a kept set-up's solve stops at 3 x its fewest + 5, redone
+# NEW_PARTICLES: a particle new since the set-up (a fill, an inflow particle) has no row in it;
+# the identity preconditions it, and on the dam break at 1e5 particles the solve after each
+# management step ran into the stale limit (29 iterations) and was redone (8-10 more): set up
+# again at once where a particle is new (scripts/bench_step.py --particles 1e5, docs/benchmark.md).
 
 
 def set_default_options(options, prefix=PREFIX):
@@ -214,6 +222,9 @@ class KeptPreconditioner:
             return
         rows_then = previous_rows(self.comm, self._ids, self._offset, ids)
         matched = np.flatnonzero(rows_then >= 0)
+        if global_any(self.comm, len(matched) < len(ids)):
+            self.set_up(system, matrix, csr)  # particles new since: a stale set-up (NEW_PARTICLES)
+            return
         now = PETSc.IS().createGeneral((offset + matched).astype(PETSc.IntType), comm=self.comm)
         then = PETSc.IS().createGeneral(rows_then[matched].astype(PETSc.IntType), comm=self.comm)
         x_then, y_then = self.inner.getOperators()[1].createVecs()
