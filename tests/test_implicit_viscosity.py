@@ -1,7 +1,7 @@
 """The implicit viscous step (time.viscosity = "implicit"): v* - dt nu Lap v* = v holds for the
-returned v* with the operator of the explicit step (the surface's joint fit included), on 1 and
-2 ranks; the step with it amplifies no mode at a dt above the explicit viscous limit; runs agree
-on one and on all ranks."""
+returned v* with the operator of the explicit step (walls, periodic images, inflow and outflow
+buffers held), on 1 and 2 ranks; the step with it amplifies no mode at four times the explicit
+viscous limit; runs agree on one and on all ranks; a fluid with a free surface is refused."""
 import dataclasses
 import os
 
@@ -13,7 +13,7 @@ from compare import assert_same_state
 from fpm_petsc.effects.viscosity import surface_laplacians, viscous_laplacian
 from fpm_petsc.geometry import FLUID
 from fpm_petsc.parallel import global_max
-from fpm_petsc.scene import load
+from fpm_petsc.scene import SceneError, load, parse
 from fpm_petsc.simulation import Simulation
 from fpm_petsc.stepper import Flow
 from test_stability import step_matrix
@@ -21,8 +21,16 @@ from test_stability import step_matrix
 CASES = os.path.join(os.path.dirname(__file__), "..", "cases")
 
 
-def _implicit(name, **time):
-    scene = load(os.path.join(CASES, name))
+def _implicit(name, coarse=False, **time):
+    """The case `name` with implicit viscosity (the Taylor-Green vortex at 20 across and with
+    the first-order projection where `coarse`)."""
+    if coarse:
+        with open(os.path.join(CASES, name)) as f:
+            scene = parse(f.read().replace("spacing = 0.02", "spacing = 0.05").replace(
+                "smoothing_length = 0.062", "smoothing_length = 0.155").replace(
+                'projection = "midpoint"', 'projection = "euler"'), name)
+    else:
+        scene = load(os.path.join(CASES, name))
     return dataclasses.replace(scene, time=dict(scene.time, viscosity="implicit", **time))
 
 
@@ -37,11 +45,12 @@ def _flow(sim):
     return Flow(state, view, ops, 0.01, sim.physics, stepper.parts)
 
 
-@pytest.mark.parametrize("name", ["drop_square.toml", "dam_break.toml"])
+@pytest.mark.parametrize("name", ["taylor_green.toml", "channel_poiseuille.toml"])
 def test_implicit_velocity_solves_the_backward_euler_step(comm, name):
-    """|v* - dt nu Lap v* - v| over the fluid, with Lap the explicit step's operator (the joint
-    fit on the free surface, the walls' velocities held), at dt far above the viscous limit."""
-    sim = Simulation(comm, _implicit(name), quiet=True)
+    """|v* - dt nu Lap v* - v| over the fluid, with Lap the explicit step's operator (the
+    boundary particles' velocities held), at dt = 0.01, far above the viscous limit of the
+    vortex and the channel."""
+    sim = Simulation(comm, _implicit(name, coarse=name == "taylor_green.toml"), quiet=True)
     flow = _flow(sim)
     viscosity = sim.stepper.part("viscosity")
     v_before = flow.v_star.copy()
@@ -64,21 +73,28 @@ def test_implicit_velocity_solves_the_backward_euler_step(comm, name):
 
 @pytest.mark.serial  # 2n solves, as tests/test_stability.py
 def test_implicit_step_amplifies_no_mode_at_four_times_the_viscous_limit():
-    """The square drop's step with the viscous update implicit, at dt = 4 x the explicit
-    viscous limit (0.0058 against 0.00145): spectral radius at most 1."""
-    explicit = Simulation(MPI.COMM_SELF, load(os.path.join(CASES, "drop_square.toml")),
-                          quiet=True)
+    """The Taylor-Green vortex at 20 across (400 particles, periodic), its step with the viscous
+    update implicit at dt = 4 x the explicit viscous limit: spectral radius at most 1 (the
+    explicit step at this dt: 1.31)."""
+    explicit = Simulation(MPI.COMM_SELF, dataclasses.replace(
+        _implicit("taylor_green.toml", coarse=True), time=dict(
+            _implicit("taylor_green.toml", coarse=True).time, viscosity="explicit")), quiet=True)
     limit = explicit.time_step_control.limits(explicit.state)["viscous"]
-    assert 0.001 < limit < 0.002
-    scene = _implicit("drop_square.toml", dt=4 * limit, capillary_factor=10.0, cfl=1.0)
-    radius = np.abs(np.linalg.eigvals(step_matrix(scene))).max()
+    radius = np.abs(np.linalg.eigvals(step_matrix(_implicit("taylor_green.toml", coarse=True),
+                                                  dt=4 * limit))).max()
     assert radius <= 1.0 + 1e-9
+
+
+def test_implicit_viscosity_with_a_free_surface_is_refused(comm):
+    with pytest.raises(SceneError, match="time.viscosity.*free surface"):
+        Simulation(comm, _implicit("drop_square.toml"), quiet=True)
 
 
 @pytest.mark.multirank
 def test_implicit_runs_agree_on_one_and_all_ranks(comm):
-    """20 steps of the square drop, implicit viscosity, pressure to 1e-12."""
-    scene = _implicit("drop_square.toml")
+    """20 steps of the channel (walls, inflow, outflow), implicit viscosity, pressure to
+    1e-12."""
+    scene = _implicit("channel_poiseuille.toml")
     scene = dataclasses.replace(scene, pressure=dict(scene.pressure, rtol=1e-12))
     sims = []
     for c in (comm, MPI.COMM_SELF):

@@ -30,9 +30,10 @@ def _column(layout="random", seed=7, filter=None):
     return scene
 
 
-def step_matrix(scene):
-    """The matrix M of v_fluid -> v_fluid after one step with frozen positions (the step is
-    affine in v: M e_k = F(e_k) - F(0)), on the cloud as the first step's management leaves it."""
+def step_matrix(scene, dt=None):
+    """The matrix M of v_fluid -> v_fluid after one step of dt (the scene's first, by default)
+    with frozen positions (the step is affine in v: M e_k = F(e_k) - F(0)), on the cloud as the
+    first step's management leaves it."""
     scene = dataclasses.replace(scene, pressure=dict(scene.pressure, rtol=1e-13))
     sim = Simulation(MPI.COMM_SELF, scene, quiet=True)
     stepper, state = sim.stepper, sim.state
@@ -40,7 +41,7 @@ def step_matrix(scene):
     if management:
         management.apply(state, stepper.views.current(state))
         stepper.views.forget()
-    dt = sim.time_step()
+    dt = sim.time_step() if dt is None else dt
     local, ops, _ = stepper.geometry(state)
     fluid = np.flatnonzero(state["kind"] == FLUID)
     n = len(fluid)

@@ -4,10 +4,12 @@ zero-tangential-stress row (section 4.2); the viscous normal stress 2 mu n . gra
 free surface's Dirichlet pressure; and the time-step limit dt <= factor / (nu max |L_ii|).
 
 With `time.viscosity = "implicit"` the step is backward Euler instead: (I - dt nu L) v* = v, L
-the same operator (the joint fit on the surface couples u and v), one sparse solve a step
-(PETSc KSP under the options prefix fpm_viscosity_, GMRES with block-Jacobi ILU by default) and
-no viscous limit on dt; |1 / (1 - dt nu lambda)| <= 1 for every eigenvalue lambda of L with
-Re lambda <= 0, whatever dt.
+the same operator, one sparse solve a step (PETSc KSP under the options prefix fpm_viscosity_,
+GMRES with block-Jacobi ILU by default) and no viscous limit on dt; |1 / (1 - dt nu lambda)|
+<= 1 for every eigenvalue lambda of L with Re lambda <= 0, whatever dt. Only for a fluid
+without free surface: the surface rows (the joint fit, which couples u and v) have positive
+self-coefficients and growing modes, which the backward step amplifies near its pole
+dt nu lambda = 1 (a head-on collision ejected particles at 49 m/s; docs/design-notes.md).
 
 On the free surface the one-sided WLS Laplacian is anti-diffusive (docs/design-notes.md: it
 broke the square drop); fitting u and v together with t . (grad v + grad v^T) . n = 0 appended
@@ -24,6 +26,7 @@ from ..kernels.taylor import monomials, weight
 from ..parallel import ComponentHalo, global_max
 from ..pressure.krylov import KrylovSolver
 from ..pressure.system import PoissonSystem
+from ..scene import SceneError
 from .base import Part
 
 _LAP = np.array([0.0, 0.0, 1.0, 0.0, 1.0])  # xx + yy among the 5 scaled unknowns (2D)
@@ -53,8 +56,14 @@ class Viscosity(Part):
         mu = scene.fluid["viscosity"]
         if mu <= 0:
             return None
-        return cls(setup.comm, mu, scene.time["viscous_factor"], setup.physics,
-                   implicit=scene.time["viscosity"] == "implicit")
+        implicit = scene.time["viscosity"] == "implicit"
+        if implicit and not setup.enclosed:
+            raise SceneError(scene.path, "time.viscosity",
+                             '"implicit" needs a fluid without free surface (enclosed by walls '
+                             "and boundaries, or filling a periodic box): on a free surface the "
+                             "viscous rows have growing modes that the backward step amplifies "
+                             "(docs/design-notes.md, \"Implicit viscosity\")")
+        return cls(setup.comm, mu, scene.time["viscous_factor"], setup.physics, implicit=implicit)
 
     def on_stencils(self, state, view, ops):
         if self.solver:
