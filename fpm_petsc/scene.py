@@ -90,7 +90,8 @@ SECTIONS = {
     ],
     "pressure": [
         _f("solver", "str", "krylov", choices=("krylov", "local")),
-        _f("rtol", "float", 1e-8, low=0.0, low_open=True, high=1.0),
+        _f("rtol", "float", 1e-6, low=0.0, low_open=True, high=1.0,
+           help="1e-6: no flow measured changed beyond it (docs/accuracy-cost.md)"),
         _f("max_iterations", "int", 10000, low=1),
         _f("stopping", "str", "residual", choices=("residual", "paper"),
            help="local iteration: the true residual or the paper's change test"),

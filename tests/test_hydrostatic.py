@@ -25,6 +25,8 @@ min = [0.0, 0.0]
 max = [0.4, 0.4]
 [[wall]]
 polyline = [[0.0, 0.6], [0.0, 0.0], [0.4, 0.0], [0.4, 0.6]]
+[pressure]
+rtol = 1e-8                     # the exactness below is the solver's: 1e-7 of rho g H
 [time]
 max_dt = 0.005
 """
