@@ -3,12 +3,12 @@ the bulk and, on free-surface particles, the paper's joint fit of u and v with t
 zero-tangential-stress row (section 4.2); the viscous normal stress 2 mu n . grad(v*) . n in the
 free surface's Dirichlet pressure; and the time-step limit dt <= factor / (nu max |L_ii|).
 
-With `time.viscosity = "implicit"` the step is backward Euler instead: (I - dt nu L) v* = v, L
-the same operator, one sparse solve a step (PETSc KSP under the options prefix fpm_viscosity_,
-GMRES with block-Jacobi ILU by default) and no viscous limit on dt; |1 / (1 - dt nu lambda)|
-<= 1 for every eigenvalue lambda of L with Re lambda <= 0, whatever dt. Only for a fluid
-without free surface: the surface rows (the joint fit, which couples u and v) have positive
-self-coefficients and growing modes, which the backward step amplifies near its pole
+With `time.viscosity = "implicit"` the step is backward Euler instead: (I - dt nu L) v* = v
+with the WLS Laplacian L, one matrix and a solve per velocity component a step (PETSc KSP under
+the options prefix fpm_viscosity_, GMRES with block-Jacobi ILU by default) and no viscous limit
+on dt; |1 / (1 - dt nu lambda)| <= 1 for every eigenvalue lambda of L with Re lambda <= 0,
+whatever dt. Only for a fluid without free surface: the surface rows (the joint fit) have
+positive self-coefficients and growing modes, which the backward step amplifies near its pole
 dt nu lambda = 1 (a head-on collision ejected particles at 49 m/s; docs/design-notes.md).
 
 On the free surface the one-sided WLS Laplacian is anti-diffusive (docs/design-notes.md: it
@@ -18,12 +18,14 @@ keeps every step's matrix free of growing modes and leaves rigid rotation stress
 The joint normal matrix is A = diag(M, M) + s s^T (M the moment matrix of the row, s the stress
 row), so A^{-1} follows from M^{-1} by Sherman-Morrison, for all surface rows at once.
 """
+import dataclasses
+
 import numpy as np
 import scipy.sparse as sp
 
 from ..geometry import FLUID
 from ..kernels.taylor import monomials, weight
-from ..parallel import ComponentHalo, global_max
+from ..parallel import global_max
 from ..pressure.krylov import KrylovSolver
 from ..pressure.system import PoissonSystem
 from ..scene import SceneError
@@ -89,12 +91,21 @@ class Viscosity(Part):
         fit = surface_laplacians(flow.view.x, flow.view.neighbours, rows, state["normal"][rows],
                                  ph.h, ph.alpha) if len(rows) else None
         dt_nu = flow.dt * self.mu / ph.rho
-        if self.solver:
+        if self.solver:  # no free surface (from_scene): u and v apart, one matrix
             known = np.where(flow.fluid[:, None], flow.v_star, v_l[:state.n])
-            system = implicit_system(ops.laplacian, rows, fit, flow.fluid, dt_nu, known,
-                                     ComponentHalo(flow.view.halo, 2))
-            x, self.solve_info = self.solver.solve(system, known.T.reshape(-1))
-            flow.v_star[flow.fluid] = x.reshape(2, -1).T[flow.fluid]
+            coupling, scale = implicit_rows(ops.laplacian, flow.fluid, dt_nu)
+            system = PoissonSystem(coupling=coupling, rhs=scale * known[:, 0],
+                                   halo=flow.view.halo)
+            infos = []
+            for c in range(known.shape[1]):
+                system.rhs = scale * known[:, c]  # the same system: its set-up is kept
+                x, info = self.solver.solve(system, known[:, c])
+                flow.v_star[flow.fluid, c] = x[flow.fluid]
+                infos.append(info)
+            self.solve_info = dataclasses.replace(
+                infos[0], iterations=sum(i.iterations for i in infos),
+                residual=max(i.residual for i in infos),
+                converged=all(i.converged for i in infos))
         else:
             lap = viscous_laplacian(ops.laplacian, rows, fit, v_l)
             flow.v_star[flow.fluid] += dt_nu * lap[flow.fluid]
@@ -195,59 +206,19 @@ def viscous_laplacian(laplacian, surface_rows, surface_fit, v_local):
     return lap
 
 
-def implicit_system(laplacian, surface_rows, surface_fit, fluid, dt_nu, v_known, halo):
-    """(I - C) x = d for the backward-Euler viscous step of the owned particles, x their
-    velocities in blocks (u_0 .. u_n-1, v_0 .. v_n-1) on `halo` (a ComponentHalo of width 2):
-    on a fluid row (1 - A_rr) x_r - sum_{s != r} A_rs x_s = v_r with A = dt nu Lap (the rows of
-    viscous_laplacian: Lap u_i = sum_j L_ij u_j off the surface, sum_j c_uu (u_j - u_i) +
-    c_uv (v_j - v_i) on it), divided by 1 - A_rr; on every other row x_r = v_r, the boundary
-    particle's velocity as the viscous term sees it. v_known (n_owned, 2): v* so far on the
-    fluid, the boundary particles' velocities elsewhere."""
-    n, n_local = laplacian.shape
-    bulk = fluid.copy()
-    bulk[surface_rows] = False
-    off = _bulk_rows(laplacian, bulk)  # L_ij, j != i, on the bulk rows
-    diagonal = np.tile(np.where(bulk, laplacian.diagonal(), 0.0), 2)
-    coupling = sp.csr_matrix((np.concatenate([off.data, off.data]),
-                              np.concatenate([off.indices, off.indices + n_local]),
-                              np.concatenate([off.indptr, off.indptr[1:] + off.nnz])),
-                             shape=(2 * n, 2 * n_local))  # the same rows for u and for v
-    if surface_fit is not None:
-        owner, k, uu, uv, vu, vv = surface_fit
-        rows = np.asarray(surface_rows, dtype=np.int64)
-        on = fluid[rows[owner]]
-        owner, i, k = owner[on], rows[owner[on]], k[on]
-        entry_rows, entry_cols, entry_values = [], [], []
-        for r, c, coefficient in ((0, 0, uu), (0, 1, uv), (1, 0, vu), (1, 1, vv)):
-            coefficient = coefficient[on]
-            entry_rows.append(r * n + i)
-            entry_cols.append(c * n_local + k)  # c x_j; the -c x_i on the row's own u_i or v_i
-            entry_values.append(coefficient)
-            total = np.bincount(owner, weights=coefficient, minlength=len(rows))
-            if r == c:
-                diagonal[r * n + rows] -= total
-            else:
-                entry_rows.append(r * n + rows)
-                entry_cols.append(c * n_local + rows)
-                entry_values.append(-total)
-        coupling = coupling + sp.csr_matrix(
-            (np.concatenate(entry_values), (np.concatenate(entry_rows),
-                                            np.concatenate(entry_cols))), shape=coupling.shape)
-    scale = 1.0 / (1.0 - dt_nu * diagonal)
-    coupling.data *= np.repeat(dt_nu * scale, np.diff(coupling.indptr))
-    return PoissonSystem(coupling=coupling,
-                         rhs=scale * np.asarray(v_known, dtype=np.float64).T.reshape(-1),
-                         halo=halo)
-
-
-def _bulk_rows(matrix, rows_kept):
-    """`matrix` (canonical CSR) without its diagonal entries, its rows emptied where rows_kept
-    is False."""
-    row_of = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
-    keep = rows_kept[row_of] & (matrix.indices != row_of)
+def implicit_rows(laplacian, fluid, dt_nu):
+    """(C, scale) of the backward-Euler viscous step u - dt nu L u = u_old for one velocity
+    component of the owned particles, as (I - C) u = scale u_old: on a fluid row
+    C_ij = dt nu L_ij scale_i (j != i), scale_i = 1 / (1 - dt nu L_ii); every other row (a
+    boundary particle, its velocity held) empty with scale 1. L: the WLS Laplacian (canonical
+    CSR, owned x local)."""
+    row_of = np.repeat(np.arange(laplacian.shape[0]), np.diff(laplacian.indptr))
+    keep = fluid[row_of] & (laplacian.indices != row_of)
     indptr = np.concatenate([[0], np.cumsum(np.bincount(row_of[keep],
-                                                        minlength=matrix.shape[0]))])
-    return sp.csr_matrix((matrix.data[keep], matrix.indices[keep], indptr), shape=matrix.shape)
+                                                        minlength=laplacian.shape[0]))])
+    scale = 1.0 / (1.0 - dt_nu * np.where(fluid, laplacian.diagonal(), 0.0))
+    data = dt_nu * scale[row_of[keep]] * laplacian.data[keep]
+    return sp.csr_matrix((data, laplacian.indices[keep], indptr), shape=laplacian.shape), scale
 
 
 def dissipation_share(state, density, rho):

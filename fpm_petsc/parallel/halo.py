@@ -119,41 +119,6 @@ class Halo:
 
 
 
-class ComponentHalo:
-    """The halo of a vector field whose components are separate unknowns, in blocks: a rank's
-    unknowns are component 0 of its owned particles, then component 1, ...; its local unknowns
-    (what a coupling's columns index) component 0 of the local particles (owned, then ghosts),
-    then component 1, ...: a system over the components solved on the particles' own ghosts.
-    Rank r's unknowns are numbered globally from width x its particles' offset."""
-
-    def __init__(self, halo, width):
-        self.halo, self.width = halo, int(width)
-        self.comm = halo.comm
-        self.n_owned = halo.n_owned * self.width
-        self.offset = halo.offset * self.width
-        self.n_global = halo.n_global * self.width
-        self.owned_ids = None
-        counts = np.array(halo.comm.allgather(halo.n_owned), dtype=np.int64)
-        owner_offset = (np.cumsum(counts) - counts)[halo.ghost_rank]
-        owner_count = counts[halo.ghost_rank]
-        self._ghost_global = [self.width * owner_offset + c * owner_count + halo.ghost_index
-                              for c in range(self.width)]
-
-    def local_to_global(self):
-        """The global number of each local unknown."""
-        n, first = self.halo.n_owned, self.offset
-        return np.concatenate([part for c in range(self.width) for part in
-                               (first + c * n + np.arange(n, dtype=np.int64),
-                                self._ghost_global[c])])
-
-    def extend(self, owned):
-        """The local unknowns for the owned ones (n_owned,) (collective)."""
-        by_particle = np.asarray(owned).reshape(self.width, self.halo.n_owned).T
-        ghosts = self.halo.exchange(np.ascontiguousarray(by_particle))
-        return np.concatenate([part for c in range(self.width)
-                               for part in (by_particle[:, c], ghosts[:, c])])
-
-
 def _distance_to_box(x, box):
     """Euclidean distance of each point x (n, dim) to the box [box[0], box[1]]."""
     gap = np.maximum(0.0, np.maximum(box[0] - x, x - box[1]))
