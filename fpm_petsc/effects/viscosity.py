@@ -86,31 +86,33 @@ class Viscosity(Part):
         (I - dt (mu / rho) Lap) v* = v* so far, the boundary particles' velocities held."""
         ph, state, ops = self.physics, flow.state, flow.ops
         v_l = flow.viscous_velocity_l()
-        surface = state["free_surface"] & (ops.min_eig >= ph.fallback_eigenvalue)
-        rows = np.flatnonzero(surface)
-        fit = surface_laplacians(flow.view.x, flow.view.neighbours, rows, state["normal"][rows],
-                                 ph.h, ph.alpha) if len(rows) else None
         dt_nu = flow.dt * self.mu / ph.rho
-        if self.solver:  # no free surface (from_scene): u and v apart, one matrix
-            known = np.where(flow.fluid[:, None], flow.v_star, v_l[:state.n])
-            coupling, scale = implicit_rows(ops.laplacian, flow.fluid, dt_nu)
-            system = PoissonSystem(coupling=coupling, rhs=scale * known[:, 0],
-                                   halo=flow.view.halo)
-            infos = []
-            for c in range(known.shape[1]):
-                system.rhs = scale * known[:, c]  # the same system: its set-up is kept
-                x, info = self.solver.solve(system, known[:, c])
-                flow.v_star[flow.fluid, c] = x[flow.fluid]
-                infos.append(info)
-            self.solve_info = dataclasses.replace(
-                infos[0], iterations=sum(i.iterations for i in infos),
-                residual=max(i.residual for i in infos),
-                converged=all(i.converged for i in infos))
+        if self.solver:
+            self._implicit_step(flow, v_l, dt_nu)
         else:
+            rows = np.flatnonzero(state["free_surface"] & (ops.min_eig >= ph.fallback_eigenvalue))
+            fit = surface_laplacians(flow.view.x, flow.view.neighbours, rows,
+                                     state["normal"][rows], ph.h, ph.alpha) if len(rows) else None
             lap = viscous_laplacian(ops.laplacian, rows, fit, v_l)
             flow.v_star[flow.fluid] += dt_nu * lap[flow.fluid]
         self.dissipation = dissipation_share(state, 2 * self.mu * strain_squared(ops, v_l),
                                              ph.rho)
+
+    def _implicit_step(self, flow, v_l, dt_nu):
+        """v* from (I - dt nu Lap) v* = v* so far, a solve per component on one matrix (no free
+        surface, from_scene: u and v apart); the boundary particles' velocities v_l held."""
+        known = np.where(flow.fluid[:, None], flow.v_star, v_l[:flow.state.n])
+        coupling, scale = implicit_rows(flow.ops.laplacian, flow.fluid, dt_nu)
+        system = PoissonSystem(coupling=coupling, rhs=None, halo=flow.view.halo)
+        infos = []
+        for c in range(known.shape[1]):
+            system.rhs = scale * known[:, c]  # the same system: its set-up is kept
+            x, info = self.solver.solve(system, known[:, c])
+            flow.v_star[flow.fluid, c] = x[flow.fluid]
+            infos.append(info)
+        self.solve_info = dataclasses.replace(
+            infos[0], iterations=sum(i.iterations for i in infos),
+            residual=max(i.residual for i in infos), converged=all(i.converged for i in infos))
 
     def report(self, state, info):
         info.dissipation = self.dissipation

@@ -118,7 +118,6 @@ class Halo:
         self._sf.destroy()
 
 
-
 def _distance_to_box(x, box):
     """Euclidean distance of each point x (n, dim) to the box [box[0], box[1]]."""
     gap = np.maximum(0.0, np.maximum(box[0] - x, x - box[1]))

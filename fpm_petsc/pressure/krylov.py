@@ -5,8 +5,8 @@ nonsymmetric matrix while planning; strong threshold 0.25, hypre's choice for 2D
 l1-scaled symmetric Gauss-Seidel smoothing, robust on any number of ranks: 6 iterations a step
 and 24.7 CPU us per particle a step on the dam break at 1e5 particles against 8 and 28.1 with
 the planning's 0.5 and symmetric SOR/Jacobi; docs/benchmark.md) and right preconditioning, so
-that the tolerance bounds the true residual: ||d - (I - C) p||_2 <= rtol ||d||_2. Any KSP or PC can be
-chosen through the options database under the prefix `fpm_pressure_`
+that the tolerance bounds the true residual: ||d - (I - C) p||_2 <= rtol ||d||_2. Any KSP or
+PC can be chosen through the options database under the prefix `fpm_pressure_`
 (e.g. -fpm_pressure_ksp_type bcgs); the command line wins over the scene, the scene over these
 defaults.
 
@@ -51,10 +51,6 @@ DEFAULT_OPTIONS = {
 }
 REUSE_MARGIN = 2  # iterations beyond the fewest since the set-up that call for a new one
 STALE_FACTOR, STALE_EXTRA = 3, 5  # a kept set-up's solve stops at 3 x its fewest + 5, redone
-# NEW_PARTICLES: a particle new since the set-up (a fill, an inflow particle) has no row in it;
-# the identity preconditions it, and on the dam break at 1e5 particles the solve after each
-# management step ran into the stale limit (29 iterations) and was redone (8-10 more): set up
-# again at once where a particle is new (scripts/bench_step.py --particles 1e5, docs/benchmark.md).
 
 
 def set_default_options(options, prefix=PREFIX):
@@ -185,8 +181,8 @@ class KeptPreconditioner:
     """The pressure KSP's preconditioner kept across steps (a PETSc "python" PC): an inner PC
     of the options' type set up on the matrix of an earlier step, applied to a later step's
     vectors through the map from that step's particles (by permanent id) to the set-up's rows.
-    A particle new since has no row there: the identity preconditions it (its row of I - C
-    has 1 on the diagonal); the rows of particles gone since get 0."""
+    A particle new since has no row there, and the set-up is made again (follow); the rows
+    of particles gone since get 0."""
 
     def __init__(self, comm, prefix, margin):
         self.comm = comm
@@ -223,7 +219,11 @@ class KeptPreconditioner:
         rows_then = previous_rows(self.comm, self._ids, self._offset, ids)
         matched = np.flatnonzero(rows_then >= 0)
         if global_any(self.comm, len(matched) < len(ids)):
-            self.set_up(system, matrix, csr)  # particles new since: a stale set-up (NEW_PARTICLES)
+            # A particle new since the set-up (a fill, an inflow particle) has no row in it and
+            # the identity would precondition it: on the dam break at 1e5 particles the solve
+            # after each management step ran into the stale limit (29 iterations) and was done
+            # again (8-10 more); set up again at once (docs/benchmark.md).
+            self.set_up(system, matrix, csr)
             return
         now = PETSc.IS().createGeneral((offset + matched).astype(PETSc.IntType), comm=self.comm)
         then = PETSc.IS().createGeneral(rows_then[matched].astype(PETSc.IntType), comm=self.comm)
