@@ -16,7 +16,7 @@ DEBS := python3-petsc4py python3-mpi4py openmpi-bin python3-h5py-mpi python3-mes
 STAMP := $(VENV)/.installed
 SOURCES := setup.py $(wildcard src/*.c src/*.h src/*.pyx)
 
-.PHONY: install demo test bench scaling validate stability study clean check-paraview paraview-debs
+.PHONY: install demo test bench scaling validate stability study study-all clean check-paraview paraview-debs
 
 install: $(STAMP)
 
@@ -60,13 +60,21 @@ scaling: install
 validate: install
 	$(PY) scripts/validate.py --output out/validation
 
-# The hard cases of cases/hard/ on 2 ranks, judged by the checks of issue 10; the report is
-# docs/stability.md (STABILITY_ARGS="--fast" for the fast subset, "--cases NAME ..." for some).
 # The short study (docs/accuracy-cost.md): both pressure solvers on the manufactured Poisson
-# problem at three resolutions.
+# problem at four resolutions. `make study-all`: every study of studies/ in turn, each into
+# out/studies/NAME (a study resumes where it stopped, and one with a failed variant, status 1,
+# does not stop the rest; docs/accuracy-cost.md gives their times).
 study: install
 	$(VENV)/bin/fpm-petsc study studies/poisson_convergence.toml --output out/study
 
+study-all: install
+	for f in studies/*.toml; do \
+	  $(VENV)/bin/fpm-petsc study $$f --output out/studies/$$(basename $$f .toml); \
+	  status=$$?; [ $$status -le 1 ] || exit $$status; \
+	done
+
+# The hard cases of cases/hard/ on 2 ranks, judged by the checks of issue 10; the report is
+# docs/stability.md (STABILITY_ARGS="--fast" for the fast subset, "--cases NAME ..." for some).
 stability: install
 	$(PY) scripts/stability.py --output out/stability $(STABILITY_ARGS)
 

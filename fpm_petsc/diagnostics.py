@@ -140,6 +140,41 @@ def fluid_triangles(state, view, spacing):
     return tri[keep], areas
 
 
+def boundary_share(corners, fluid, normals, spacing):
+    """The share of each triangle that the volume counts: 1 with fluid corners only; with a
+    boundary corner, the part within half a spacing of its farthest fluid corner from that boundary,
+    d >= d_max - spacing / 2 with d = (x_b - x) . n_b (n_b the boundary's normal out of the
+    fluid, d > 0 on the fluid side): the fluid reaches half a spacing
+    beyond its particles toward a wall, as toward the gas (the skin of fluid_volume). Counted
+    whole, the strip of a block that met a wall 1.5 spacings away added 4.5% to its volume at
+    once (docs/design-notes.md, "Meeting a wall"). The masses (particle_volumes) take the whole
+    strips: a lattice starts a spacing from its walls, and with them the masses sum to rho
+    times the bodies' areas."""
+    share = np.ones(len(corners))
+    boundary = ~fluid.all(axis=1)
+    if not boundary.any():
+        return share
+    k = np.flatnonzero(boundary)
+    first = np.argmin(fluid[k], axis=1)  # a boundary corner of each
+    origin, normal = corners[k, first], normals[k, first]
+    d = np.einsum("tkd,td->tk", origin[:, None, :] - corners[k], normal)
+    low = np.where(fluid[k], d, np.inf).max(axis=1)  # the farthest fluid corner ...
+    low = np.where(np.isfinite(low), low, d.max(axis=1)) - 0.5 * spacing  # ... less dx / 2
+    share[k] = _share_above(np.sort(d, axis=1), low)
+    return share
+
+
+def _share_above(d, level):
+    """The share of a triangle where the linear function with corner values d (sorted,
+    (t, 3)) is at least `level`."""
+    d1, d2, d3 = d[:, 0], d[:, 1], d[:, 2]
+    tiny = np.finfo(float).tiny
+    below_mid = (level - d1) ** 2 / np.maximum((d2 - d1) * (d3 - d1), tiny)
+    above_mid = (d3 - level) ** 2 / np.maximum((d3 - d1) * (d3 - d2), tiny)
+    return np.select([level <= d1, level >= d3, level <= d2],
+                     [1.0, 0.0, 1.0 - below_mid], above_mid)
+
+
 def surface_edges(state, view, triangles):
     """The free surface as the local edges between two fluid particles that belong to one fluid
     triangle only: (first ends, second ends (local indices), lengths, counted here: the lower-id
@@ -161,13 +196,15 @@ def surface_edges(state, view, triangles):
 
 def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
     """The fluid's volume: the area of the fluid triangles (each counted by the owner of its
-    lowest-id corner) and the skin of half a spacing that the free-surface particles stand for
-    beyond their own centres, spacing / 2 times the free surface's length (collective).
-    Without the skin, two surfaces that meet added the width of the gap between them at once
-    (3.4% of two colliding unit blocks)."""
+    lowest-id corner; of those with a boundary corner, the boundary_share) and the skin of half
+    a spacing that the free-surface particles stand for beyond their own centres, spacing / 2
+    times the free surface's length (collective). Without the skin, two surfaces that meet
+    added the width of the gap between them at once (3.4% of two colliding unit blocks)."""
     lowest = triangles[np.arange(len(triangles)), np.argmin(view.ids[triangles], axis=1)]
     skin = 0.5 * spacing * edges[2][edges[3]].sum()
-    return global_sum(comm, areas[lowest < state.n].sum() + skin)
+    share = boundary_share(view.x[triangles], view.fluid_l[triangles], view.normal[triangles],
+                           spacing)
+    return global_sum(comm, (share * areas)[lowest < state.n].sum() + skin)
 
 
 def voronoi_shares(corners, areas):

@@ -11,6 +11,7 @@ from .kernels.taylor import weight
 
 SURFACE_TOLERANCE = 0.25  # spacings a point may lie beyond a surface particle's tangent in fluid
 AHEAD = 0.5  # cos 60 degrees: a point within 60 degrees of a surface particle's normal is ahead
+HEAD_ON = 0.866  # cos 30 degrees: a wall whose normal is this close to a surface's faces it
 
 
 def detect(x_local, rows, blocks, walls, wall_normal, radius, wall_margin=0.0,
@@ -42,6 +43,26 @@ def facing_particles(x_local, rows, normals, others_local, distance):
         d = x_local[others[found]] - x_local[i]
         length = np.linalg.norm(d, axis=1)
         facing[k] = ((d @ normals[k] > AHEAD * length) & (length > 0)).any()
+    return facing
+
+
+def facing_walls(x_local, rows, normals, walls_local, wall_normals_local, distance):
+    """True for each particle x_local[rows] with a wall particle (marked in walls_local)
+    closer than `distance` ahead of it, in the 60-degree cone around its outward normal, whose
+    wall faces it: the wall's outward normal (out of the fluid, into the wall) within 30
+    degrees of the particle's, n_i . n_w > cos 30: a surface coming at the wall, not one
+    sliding along it (a front on the floor)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    walls = np.flatnonzero(walls_local)
+    facing = np.zeros(len(rows), dtype=bool)
+    if not len(rows) or not len(walls):
+        return facing
+    near = cKDTree(x_local[walls]).query_ball_point(x_local[rows], distance)
+    for k, (i, found) in enumerate(zip(rows, near)):
+        d = x_local[walls[found]] - x_local[i]
+        length = np.linalg.norm(d, axis=1)
+        head_on = wall_normals_local[walls[found]] @ normals[k] > HEAD_ON
+        facing[k] = ((d @ normals[k] > AHEAD * length) & head_on).any()
     return facing
 
 

@@ -175,6 +175,27 @@ def test_square_blocks_fly_freely_and_the_impact_only_takes_energy(comm):
     assert np.hypot(d["momentum_x"], d["momentum_y"]).max() < 0.01 * 1.0  # one block's is 1
 
 
+def test_a_block_meets_a_wall_unbraked_and_the_impact_takes_the_theorys_share(comm):
+    """A square inviscid block (side 1, spacing 0.1) at 1 m/s, its face 4 spacings from a
+    free-slip wall: the kinetic energy is kept exactly until the face is WALL_CONTACT = 1.5
+    spacings from the wall (t = 0.25; before, the bulk's stencils met the wall at rest across
+    the gas from 2 spacings on and braked it: K = 0.457 at t = 0.255), the impact then takes
+    0.24 of it within a step (theory 0.270; before, 0.14 by t = 0.3 and more later), no
+    particle crowds into another at the wall (before, 11 of 121 merged by t = 0.45), and the
+    energy never rises."""
+    scene = _scene("block_wall", **{
+        "spacing = 0.05": "spacing = 0.1", "smoothing_length = 0.155": "smoothing_length = 0.31",
+        "min = [-1.2, -0.5]": "min = [-1.4, -0.5]", "max = [-0.2, 0.5]": "max = [-0.4, 0.5]",
+        "max_dt = 2.5e-3": "max_dt = 5e-3"})
+    d = _rows(Simulation(comm, scene, quiet=True), until=0.6)
+    k = d["kinetic_energy"]
+    assert np.abs(k[d["time"] < 0.24] / k[0] - 1).max() < 1e-9
+    lost = 1 - np.interp(0.3, d["time"], k) / k[0]  # measured 0.248
+    assert stability.impulse_share(1.0, 1.0) - 0.07 < lost < stability.impulse_share(1.0, 1.0)
+    assert (d["n_fluid"] == d["n_fluid"][0]).all()
+    assert k.max() <= k[0] * (1 + 1e-9)
+
+
 def test_a_drop_at_rest_stays_at_rest(comm):
     """The drop at rest (cases/hard/drop_rest.toml) for 200 steps: the mean pressure within
     1% of sigma / R (measured 0.15%), the spurious currents decaying (the largest speed of the

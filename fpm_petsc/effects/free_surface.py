@@ -7,18 +7,20 @@ Only fluid particles block the test circle (radius beta h), and its centre must 
 WALL_MARGIN spacings on the fluid side of every wall's line. Every `detect_every` steps (and the
 first) all fluid particles are tested, in between only those on or next to the last step's
 surface. Surfaces stay apart until they touch: a particle that was on the surface keeps its
-flag while no fluid particle lies within CONTACT spacings ahead of it, and on a run's first
-step each body is tested against its own particles.
+flag while no fluid particle lies within CONTACT spacings ahead of it and no wall particle
+facing it within WALL_CONTACT (where the walls take part, effects/walls.py), and on a run's
+first step each body is tested against its own particles.
 """
 import numpy as np
 
-from ..geometry import FLUID
+from ..geometry import FLUID, WALL
 from ..parallel import global_count
-from ..surface import across_surface, detect, facing_particles, moment_normals
+from ..surface import across_surface, detect, facing_particles, facing_walls, moment_normals
 from ..wls import DIRICHLET
 from .base import Part
 
 CONTACT = 1.2  # spacings: surfaces closer than this (ahead of a surface particle) have met
+WALL_CONTACT = 1.5  # spacings: a surface this close to a wall particle ahead of it meets the wall
 # spacings: the centres of the test circles stay this far inside the walls' lines (the gaps a
 # random fill leaves along a wall are no free surface; docs/design-notes.md, free surface)
 WALL_MARGIN = 1.0
@@ -97,8 +99,10 @@ class FreeSurface(Part):
         the gas lens between them (the off-centre collision grew by 3%)."""
         rows = np.flatnonzero(state["free_surface"] & ~surface & (state["kind"] == FLUID))
         kept = np.zeros(state.n, dtype=bool)
-        apart = ~facing_particles(view.x, rows, state["normal"][rows], view.fluid_l,
-                                  CONTACT * self.physics.spacing)
+        dx, normals = self.physics.spacing, state["normal"][rows]
+        apart = ~(facing_particles(view.x, rows, normals, view.fluid_l, CONTACT * dx)
+                  | facing_walls(view.x, rows, normals, view.kind == WALL, view.normal,
+                                 WALL_CONTACT * dx))
         kept[rows[apart]] = True
         return kept
 

@@ -3,7 +3,9 @@
 - No fluid particle ends a move closer than a quarter spacing to a wall or behind it: it is
   pushed back along the wall's normal and loses its velocity into the wall.
 - A wall particle takes part in a step only where at least MIN_FLUID_NEIGHBOURS of its
-  neighbours are bulk (not free-surface) fluid and no empty test circle fits on it on the fluid
+  neighbours are bulk (not free-surface) fluid, the fluid has reached it (its nearest fluid
+  particle is within WALL_CONTACT spacings or not on the free surface: a surface that near
+  meets the wall, effects/free_surface.py) and no empty test circle fits on it on the fluid
   side (the free surface meets the wall there); the others leave every stencil. Giving such
   walls p0 instead contradicts hydrostatics (a tank at rest sank at its top corners), and
   letting them take part made the floor ahead of a front a pressure source
@@ -16,12 +18,14 @@
   with the walls at rest for the increment too, a column at rest missed hydrostatics by 14%).
 """
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..geometry import FLUID, WALL, nearest_wall, wall_id_starts
 from ..parallel import first_given, global_count
 from ..surface import detect
 from ..wls import NEUMANN
 from .base import Part
+from .free_surface import WALL_CONTACT
 
 MIN_FLUID_NEIGHBOURS = 3  # bulk fluid neighbours a boundary particle needs to take part
 CLEARANCE = 0.25  # spacings: no fluid particle ends a move closer to a wall
@@ -32,6 +36,21 @@ def covered_by_fluid(state, view):
     free surface (collective: exchanges the flags)."""
     bulk_l = view.fluid_l & ~view.extend(state["free_surface"])
     return view.count_neighbours(bulk_l) >= MIN_FLUID_NEIGHBOURS
+
+
+def reached_by_fluid(state, view, spacing):
+    """Owned particles whose nearest fluid particle is closer than WALL_CONTACT spacings or
+    not on the free surface (collective: exchanges the surface flags): where only a surface
+    farther than that faces a wall, gas lies between them. Before, a block flying at a wall was
+    braked from two spacings away, its bulk's stencils meeting the wall at rest across the gas,
+    and lost 10% of its kinetic energy before it touched (docs/design-notes.md, "Meeting a
+    wall"). A random fill's gaps along a wall are bulk fluid, not surface, and stay reached."""
+    surface_l = view.extend(state["free_surface"])
+    fluid = np.flatnonzero(view.fluid_l)
+    if not len(fluid):
+        return np.zeros(state.n, dtype=bool)
+    distance, nearest = cKDTree(view.x[fluid]).query(state["x"])
+    return (distance < WALL_CONTACT * spacing) | ~surface_l[fluid[nearest]]
 
 
 def tangential(vectors, normals):
@@ -83,7 +102,9 @@ class Walls(Part):
         return {"particles_clamped": global_count(self.comm, push)}
 
     def inactive(self, state, view):
-        active = covered_by_fluid(state, view) & ~self._exposed(state, view)
+        active = covered_by_fluid(state, view) & reached_by_fluid(state, view,
+                                                                  self.physics.spacing)
+        active &= ~self._exposed(state, view)
         return (state["kind"] == WALL) & ~active
 
     def _exposed(self, state, view):
