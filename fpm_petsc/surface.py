@@ -46,12 +46,13 @@ def facing_particles(x_local, rows, normals, others_local, distance):
     return facing
 
 
-def facing_walls(x_local, rows, normals, walls_local, wall_normals_local, distance):
-    """True for each particle x_local[rows] with a wall particle (marked in walls_local)
-    closer than `distance` ahead of it, in the 60-degree cone around its outward normal, whose
-    wall faces it: the wall's outward normal (out of the fluid, into the wall) within 30
-    degrees of the particle's, n_i . n_w > cos 30: a surface coming at the wall, not one
-    sliding along it (a front on the floor)."""
+def facing_walls(x_local, rows, normals, velocities, walls_local, wall_normals_local, distance):
+    """True for each particle x_local[rows] coming at a wall: a wall particle (marked in
+    walls_local) closer than `distance` ahead of it, in the 60-degree cone around its outward
+    normal, whose wall faces it (the wall's outward normal, out of the fluid and into the wall,
+    within 30 degrees of the particle's: n_i . n_w > cos 30) and which it moves towards
+    (v_i . n_w > 0; the walls are at rest). A surface sliding along a wall does not come at it:
+    the dam break's front on the floor, whose tip particles' normals point down and forward."""
     rows = np.asarray(rows, dtype=np.int64)
     walls = np.flatnonzero(walls_local)
     facing = np.zeros(len(rows), dtype=bool)
@@ -61,8 +62,9 @@ def facing_walls(x_local, rows, normals, walls_local, wall_normals_local, distan
     for k, (i, found) in enumerate(zip(rows, near)):
         d = x_local[walls[found]] - x_local[i]
         length = np.linalg.norm(d, axis=1)
-        head_on = wall_normals_local[walls[found]] @ normals[k] > HEAD_ON
-        facing[k] = ((d @ normals[k] > AHEAD * length) & head_on).any()
+        wall_normal = wall_normals_local[walls[found]]
+        coming = (wall_normal @ normals[k] > HEAD_ON) & (wall_normal @ velocities[k] > 0.0)
+        facing[k] = ((d @ normals[k] > AHEAD * length) & coming).any()
     return facing
 
 

@@ -7,9 +7,9 @@ Only fluid particles block the test circle (radius beta h), and its centre must 
 WALL_MARGIN spacings on the fluid side of every wall's line. Every `detect_every` steps (and the
 first) all fluid particles are tested, in between only those on or next to the last step's
 surface. Surfaces stay apart until they touch: a particle that was on the surface keeps its
-flag while no fluid particle lies within CONTACT spacings ahead of it and no wall particle
-facing it within WALL_CONTACT (where the walls take part, effects/walls.py), and on a run's
-first step each body is tested against its own particles.
+flag while no fluid particle lies within CONTACT spacings ahead of it and it comes at no
+wall particle within WALL_CONTACT (surface.facing_walls; where the walls take part,
+effects/walls.py), and on a run's first step each body is tested against its own particles.
 """
 import numpy as np
 
@@ -101,8 +101,8 @@ class FreeSurface(Part):
         kept = np.zeros(state.n, dtype=bool)
         dx, normals = self.physics.spacing, state["normal"][rows]
         apart = ~(facing_particles(view.x, rows, normals, view.fluid_l, CONTACT * dx)
-                  | facing_walls(view.x, rows, normals, view.kind == WALL, view.normal,
-                                 WALL_CONTACT * dx))
+                  | facing_walls(view.x, rows, normals, state["v"][rows], view.kind == WALL,
+                                 view.normal, WALL_CONTACT * dx))
         kept[rows[apart]] = True
         return kept
 
