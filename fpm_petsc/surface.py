@@ -29,10 +29,11 @@ def detect(x_local, rows, blocks, walls, wall_normal, radius, wall_margin=0.0,
                           wall_margin).astype(bool)
 
 
-def facing_particles(x_local, rows, normals, others_local, distance):
+def facing_particles(x_local, rows, normals, others_local, distance, condition=None):
     """True for each particle x_local[rows] with one of the particles marked in others_local
     closer than `distance` ahead of it: in the 60-degree cone around its outward normal
-    (normals, one per row)."""
+    (normals, one per row); condition(k, found), where given, is a further test of the local
+    indices `found` for row k (a mask)."""
     rows = np.asarray(rows, dtype=np.int64)
     others = np.flatnonzero(others_local)
     facing = np.zeros(len(rows), dtype=bool)
@@ -40,32 +41,27 @@ def facing_particles(x_local, rows, normals, others_local, distance):
         return facing
     near = cKDTree(x_local[others]).query_ball_point(x_local[rows], distance)
     for k, (i, found) in enumerate(zip(rows, near)):
-        d = x_local[others[found]] - x_local[i]
+        found = others[found]
+        d = x_local[found] - x_local[i]
         length = np.linalg.norm(d, axis=1)
-        facing[k] = ((d @ normals[k] > AHEAD * length) & (length > 0)).any()
+        ahead = (d @ normals[k] > AHEAD * length) & (length > 0)
+        if condition is not None:
+            ahead &= condition(k, found)
+        facing[k] = ahead.any()
     return facing
 
 
 def facing_walls(x_local, rows, normals, velocities, walls_local, wall_normals_local, distance):
     """True for each particle x_local[rows] coming at a wall: a wall particle (marked in
-    walls_local) closer than `distance` ahead of it, in the 60-degree cone around its outward
-    normal, whose wall faces it (the wall's outward normal, out of the fluid and into the wall,
-    within 30 degrees of the particle's: n_i . n_w > cos 30) and which it moves towards
-    (v_i . n_w > 0; the walls are at rest). A surface sliding along a wall does not come at it:
-    the dam break's front on the floor, whose tip particles' normals point down and forward."""
-    rows = np.asarray(rows, dtype=np.int64)
-    walls = np.flatnonzero(walls_local)
-    facing = np.zeros(len(rows), dtype=bool)
-    if not len(rows) or not len(walls):
-        return facing
-    near = cKDTree(x_local[walls]).query_ball_point(x_local[rows], distance)
-    for k, (i, found) in enumerate(zip(rows, near)):
-        d = x_local[walls[found]] - x_local[i]
-        length = np.linalg.norm(d, axis=1)
-        wall_normal = wall_normals_local[walls[found]]
-        coming = (wall_normal @ normals[k] > HEAD_ON) & (wall_normal @ velocities[k] > 0.0)
-        facing[k] = ((d @ normals[k] > AHEAD * length) & coming).any()
-    return facing
+    walls_local) closer than `distance` ahead of it (facing_particles) whose wall faces it (the
+    wall's outward normal, out of the fluid and into the wall, within 30 degrees of the
+    particle's: n_i . n_w > cos 30) and which it moves towards (v_i . n_w > 0; the walls are at
+    rest). A surface sliding along a wall does not come at it: the dam break's front on the
+    floor, whose tip particles' normals point down and forward."""
+    def coming(k, found):
+        wall_normal = wall_normals_local[found]
+        return (wall_normal @ normals[k] > HEAD_ON) & (wall_normal @ velocities[k] > 0.0)
+    return facing_particles(x_local, rows, normals, walls_local, distance, coming)
 
 
 def across_surface(x_local, rows, neighbours, fluid_local, surface_local, normal_local):
