@@ -142,14 +142,14 @@ def fluid_triangles(state, view, spacing):
 
 def boundary_share(corners, fluid, normals, spacing):
     """The share of each triangle that the volume counts: 1 with fluid corners only; with a
-    boundary corner, the part within half a spacing of its farthest fluid corner from that boundary,
-    d >= d_max - spacing / 2 with d = (x_b - x) . n_b (n_b the boundary's normal out of the
-    fluid, d > 0 on the fluid side): the fluid reaches half a spacing
-    beyond its particles toward a wall, as toward the gas (the skin of fluid_volume). Counted
-    whole, the strip of a block that met a wall 1.5 spacings away added 4.5% to its volume at
-    once (docs/design-notes.md, "Meeting a wall"). The masses (particle_volumes) take the whole
+    boundary corner, the part within half a spacing of its farthest fluid corner from that
+    boundary, d >= d_max - spacing / 2 with d = (x_b - x) . n_b (n_b the boundary's normal out
+    of the fluid, d > 0 on the fluid side): the fluid reaches half a spacing beyond its
+    particles toward a wall, as toward the gas (the skin of fluid_volume). Counted whole, the
+    strip of a block that met a wall 1.5 spacings away added 4.5% to its volume at once
+    (docs/design-notes.md, "Meeting a wall"). The masses (particle_volumes) take the whole
     strips: a lattice starts a spacing from its walls, and with them the masses sum to rho
-    times the bodies' areas."""
+    times the bodies' areas. Every triangle has a fluid corner (fluid_triangles)."""
     share = np.ones(len(corners))
     boundary = ~fluid.all(axis=1)
     if not boundary.any():
@@ -158,9 +158,8 @@ def boundary_share(corners, fluid, normals, spacing):
     first = np.argmin(fluid[k], axis=1)  # a boundary corner of each
     origin, normal = corners[k, first], normals[k, first]
     d = np.einsum("tkd,td->tk", origin[:, None, :] - corners[k], normal)
-    low = np.where(fluid[k], d, np.inf).max(axis=1)  # the farthest fluid corner ...
-    low = np.where(np.isfinite(low), low, d.max(axis=1)) - 0.5 * spacing  # ... less dx / 2
-    share[k] = _share_above(np.sort(d, axis=1), low)
+    farthest = np.where(fluid[k], d, -np.inf).max(axis=1)
+    share[k] = _share_above(np.sort(d, axis=1), farthest - 0.5 * spacing)
     return share
 
 
