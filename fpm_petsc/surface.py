@@ -12,6 +12,7 @@ from .kernels.taylor import weight
 SURFACE_TOLERANCE = 0.25  # spacings a point may lie beyond a surface particle's tangent in fluid
 AHEAD = 0.5  # cos 60 degrees: a point within 60 degrees of a surface particle's normal is ahead
 HEAD_ON = 0.866  # cos 30 degrees: a wall whose normal is this close to a surface's faces it
+WALL_CONTACT = 1.5  # spacings: a surface this close to a wall particle ahead of it meets the wall
 
 
 def detect(x_local, rows, blocks, walls, wall_normal, radius, wall_margin=0.0,

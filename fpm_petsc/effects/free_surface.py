@@ -15,12 +15,12 @@ import numpy as np
 
 from ..geometry import FLUID, WALL
 from ..parallel import global_count
-from ..surface import across_surface, detect, facing_particles, facing_walls, moment_normals
+from ..surface import (WALL_CONTACT, across_surface, detect, facing_particles, facing_walls,
+                       moment_normals)
 from ..wls import DIRICHLET
 from .base import Part
 
 CONTACT = 1.2  # spacings: surfaces closer than this (ahead of a surface particle) have met
-WALL_CONTACT = 1.5  # spacings: a surface this close to a wall particle ahead of it meets the wall
 # spacings: the centres of the test circles stay this far inside the walls' lines (the gaps a
 # random fill leaves along a wall are no free surface; docs/design-notes.md, free surface)
 WALL_MARGIN = 1.0

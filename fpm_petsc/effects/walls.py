@@ -18,14 +18,12 @@
   with the walls at rest for the increment too, a column at rest missed hydrostatics by 14%).
 """
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..geometry import FLUID, WALL, nearest_wall, wall_id_starts
 from ..parallel import first_given, global_count
-from ..surface import detect
+from ..surface import WALL_CONTACT, detect
 from ..wls import NEUMANN
 from .base import Part
-from .free_surface import WALL_CONTACT
 
 MIN_FLUID_NEIGHBOURS = 3  # bulk fluid neighbours a boundary particle needs to take part
 CLEARANCE = 0.25  # spacings: no fluid particle ends a move closer to a wall
@@ -39,18 +37,23 @@ def covered_by_fluid(state, view):
 
 
 def reached_by_fluid(state, view, spacing):
-    """Owned particles whose nearest fluid particle is closer than WALL_CONTACT spacings or
-    not on the free surface (collective: exchanges the surface flags): where only a surface
+    """Owned wall particles whose nearest fluid neighbour is closer than WALL_CONTACT spacings
+    or not on the free surface (collective: exchanges the surface flags): where only a surface
     farther than that faces a wall, gas lies between them. Before, a block flying at a wall was
     braked from two spacings away, its bulk's stencils meeting the wall at rest across the gas,
     and lost 10% of its kinetic energy before it touched (docs/design-notes.md, "Meeting a
-    wall"). A random fill's gaps along a wall are bulk fluid, not surface, and stay reached."""
+    wall"). A random fill's gaps along a wall are bulk fluid, not surface, and stay reached. A
+    wall particle with no fluid within h is not reached (nor covered_by_fluid)."""
     surface_l = view.extend(state["free_surface"])
-    fluid = np.flatnonzero(view.fluid_l)
-    if not len(fluid):
-        return np.zeros(state.n, dtype=bool)
-    distance, nearest = cKDTree(view.x[fluid]).query(state["x"])
-    return (distance < WALL_CONTACT * spacing) | ~surface_l[fluid[nearest]]
+    nbrs = view.fluid_neighbours(state["kind"] == WALL)
+    rows = nbrs.rows()
+    d2 = ((view.x[nbrs.idx] - view.x[rows]) ** 2).sum(axis=1)
+    order = np.lexsort((d2, rows))  # each row's entries, nearest first
+    first = order[np.r_[True, rows[order][1:] != rows[order][:-1]]] if len(order) else order
+    reached = np.zeros(state.n, dtype=bool)
+    reached[rows[first]] = ((d2[first] < (WALL_CONTACT * spacing) ** 2)
+                            | ~surface_l[nbrs.idx[first]])
+    return reached
 
 
 def tangential(vectors, normals):
