@@ -13,8 +13,8 @@ particle management moves mass between particles and keeps the total). With them
     potential taken halfway along the next move; at x^{n+1} itself the total energy of a
     collapsing column rose by dt^2 |g|^2 / 2 per unit mass every step (0.2% of a metre-scale
     dam break's by t = 0.4 s at dt = 1 ms, docs/design-notes.md),
-    surface energy S = sigma * (length of the free surface: the fluid-fluid edges of the fluid
-    triangles that belong to one triangle only, surface_edges),
+    surface energy S = sigma * (length of the free surface through its particles,
+    surface_length: every row, no triangulation),
     total energy E = K + U + S; dissipated energy D = int Phi dt with the viscous dissipation
     Phi = sum (m_i / rho) 2 mu D_i : D_i (D the strain rate; the viscosity part gives 2 mu D : D).
 
@@ -36,6 +36,7 @@ COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", 
            "surface_energy", "dissipated_energy", "total_energy", "divergence_max",
            "divergence_rms", "wall_seconds")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
+TANGENT_CONE = 0.5  # cos 60 degrees: surface_length's neighbours lie this near the tangent
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
 _EDGES = ((0, 1), (1, 2), (2, 0))
 
@@ -47,8 +48,8 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     rank's share of the viscous dissipation rate (viscosity.dissipation_share, or None) for the
     energies. The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
     integrates it into dissipated_energy), the fluid's mass as "mass". dt: the step's. held:
-    the geometry columns of an earlier row ("volume", "surface_energy") to use instead of
-    measuring them (geometry: a Delaunay triangulation, a third of a step's cost)."""
+    the geometry column of an earlier row ("volume") to use instead of measuring it (geometry:
+    a Delaunay triangulation, a third of a step's cost)."""
     fluid = state["kind"] == FLUID
     x, v, p = state["x"][fluid], state["v"][fluid], state["p"][fluid]
     mass = state["mass"][fluid]
@@ -63,7 +64,8 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     n, total_mass, kinetic, potential, pressure, rate = int(round(sums[0])), *sums[1:6]
     momentum, centre = sums[6:8], sums[8:10] / max(sums[1], 1e-300)
     r = _offsets_from_centre(x, centre, sums[10:], physics.domain)
-    shape = held if held is not None else geometry(comm, state, view, physics.spacing, sigma)
+    surface = sigma * global_sum(comm, surface_length(state, view)) if sigma > 0 else 0.0
+    shape = held if held is not None else geometry(comm, state, view, physics.spacing)
     fluid_neighbours = view.count_neighbours(view.fluid_l)[fluid]
     front = x[fluid_neighbours >= FRONT_NEIGHBOURS, 0]
     largest = global_maxima(comm, [np.linalg.norm(v, axis=1), x[:, 0], x[:, 1], front,
@@ -78,20 +80,18 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
         "x_min": -largest[4], "x_max": largest[1], "y_min": -largest[5], "y_max": largest[2],
         "front_x": largest[3] if np.isfinite(largest[3]) else np.nan,
         "volume": shape["volume"], "potential_energy": potential,
-        "surface_energy": shape["surface_energy"],
-        "total_energy": kinetic + potential + shape["surface_energy"],
+        "surface_energy": surface,
+        "total_energy": kinetic + potential + surface,
         "dissipation_rate": rate, "mass": total_mass,
     }
 
 
-def geometry(comm, state, view, spacing, sigma):
-    """The columns measured on the fluid's Delaunay triangles: "volume" (fluid_volume) and
-    "surface_energy" (sigma times the free surface's length, surface_edges) (collective)."""
+def geometry(comm, state, view, spacing):
+    """The column measured on the fluid's Delaunay triangles: "volume" (fluid_volume)
+    (collective)."""
     triangles, areas = fluid_triangles(state, view, spacing)
     edges = surface_edges(state, view, triangles)
-    surface = sigma * global_sum(comm, edges[2][edges[3]].sum()) if sigma > 0 else 0.0
-    return {"volume": fluid_volume(comm, state, view, triangles, areas, edges, spacing),
-            "surface_energy": surface}
+    return {"volume": fluid_volume(comm, state, view, triangles, areas, edges, spacing)}
 
 
 def _periodic_sums(x, mass, domain):
@@ -191,6 +191,31 @@ def surface_edges(state, view, triangles):
     low = np.where(ids[:, 0] < ids[:, 1], edge[:, 0], edge[:, 1])
     length = np.linalg.norm(view.x[edge[:, 0]] - view.x[edge[:, 1]], axis=1)
     return edge[:, 0], edge[:, 1], length, low < state.n
+
+
+def surface_length(state, view):
+    """This rank's share of the free surface's length, sum_i (d_i^+ + d_i^-) / 2 over the owned
+    free-surface particles: d^+- the distance to the nearest free-surface neighbour on either
+    side along the particle's tangent t = (-n_y, n_x) (within TANGENT_CONE of it, on the same
+    side of the fluid: n_i . n_j > 0), 0 on a side with none (where the surface meets a wall).
+    It needs no triangulation, and two surfaces add nothing until their flags say they have met
+    (the Delaunay edges bridged the gap first: a collision's surface energy jumped 3% in the step
+    before contact)."""
+    surface_l = view.extend(state["free_surface"]) & view.fluid_l
+    normal_l = view.extend(state["normal"])
+    nbrs = view.neighbours
+    rows = nbrs.rows()
+    pick = surface_l[rows] & surface_l[nbrs.idx]
+    rows, idx = rows[pick], nbrs.idx[pick]
+    n_i = normal_l[rows]
+    d = view.x[idx] - view.x[rows]
+    distance = np.linalg.norm(d, axis=1)
+    along = n_i[:, 0] * d[:, 1] - n_i[:, 1] * d[:, 0]  # d . t
+    pick = ((np.einsum("ij,ij->i", n_i, normal_l[idx]) > 0.0)
+            & (np.abs(along) >= TANGENT_CONE * distance))
+    nearest = np.full((2, state.n), np.inf)
+    np.minimum.at(nearest, ((along[pick] < 0.0).astype(np.int64), rows[pick]), distance[pick])
+    return 0.5 * np.where(np.isfinite(nearest), nearest, 0.0).sum()
 
 
 def fluid_volume(comm, state, view, triangles, areas, edges, spacing):

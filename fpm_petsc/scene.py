@@ -44,6 +44,9 @@ def _f(name, kind, default=None, help="", **kw):
     return Field(name, kind, default, help=help, **kw)
 
 
+# steps between the Delaunay measures of the diagnostics' volume: they took 34% of the
+# Taylor-Green vortex's run measured every step (docs/benchmark.md)
+GEOMETRY_EVERY = 10
 SECTIONS = {
     "scene": [
         _f("name", "str", required=True, help="name of the run"),
@@ -125,10 +128,9 @@ SECTIONS = {
         _f("every", "float", None, low=0.0, low_open=True, help="s between particle snapshots"),
         _f("fields", "str_list", ("velocity", "pressure", "free_surface", "normal", "curvature"),
            help="fields in the snapshots, besides position, kind, id and rank"),
-        _f("geometry_every", "int", None, low=1,
-           help="steps between the Delaunay measures (volume, surface energy), held in "
-                "between; also at the first row, each snapshot and the end (default: 10, 1 "
-                "with surface tension)"),
+        _f("geometry_every", "int", GEOMETRY_EVERY, low=1,
+           help="steps between the Delaunay measures of the volume, held in between; also at "
+                "the first row, each snapshot and the end"),
     ],
     "management": [
         _f("enabled", "bool", True, help="fill holes and merge crowded pairs"),
@@ -168,10 +170,6 @@ MIN_H_SPACINGS = 2.35
 # ran to the end (docs/stability.md). Brackbill's limit on the spacing, sqrt(rho dx^3 / (2 pi
 # sigma)), is 0.18 of the formula's on h at h = 3.1 spacings.
 MAX_CAPILLARY_FACTOR = 0.2
-# steps between the Delaunay measures of the diagnostics (volume, surface energy) where no
-# surface tension puts the surface energy in every row's energy budget: they took 34% of the
-# Taylor-Green vortex's run measured every step (docs/benchmark.md)
-GEOMETRY_EVERY = 10
 SNAPSHOT_FIELDS = ("velocity", "pressure", "free_surface", "normal", "curvature")
 
 BODY_FIELDS = {
@@ -487,9 +485,6 @@ def parse(text, path="<scene>"):
         sections["output"]["directory"] = os.path.join("out", sections["scene"]["name"])
     if sections["output"]["every"] is None:
         sections["output"]["every"] = sections["scene"]["end_time"] / 50
-    if sections["output"]["geometry_every"] is None:  # the surface energy is in every row's
-        sections["output"]["geometry_every"] = (  # energy budget, where it takes part
-            1 if sections["fluid"]["surface_tension"] > 0 else GEOMETRY_EVERY)
     frozen = {name: MappingProxyType(values) for name, values in sections.items()}
     return Scene(path=path, bodies=tuple(bodies), walls=tuple(walls), boundaries=tuple(boundaries),
                  **frozen)

@@ -66,7 +66,7 @@ class Simulation:
         self.dissipated = float(meta.get("dissipated_energy", 0.0))  # int Phi dt so far
         self.invariants = Invariants()
         self.geometry_every = scene.output["geometry_every"]
-        self.geometry = None  # the last row's Delaunay columns (volume, surface energy)
+        self.geometry = None  # the last row's Delaunay column (the volume)
         self.accuracy = Accuracy()
         g = scene.fluid["gravity"]
         self._energy_terms = dict(gravity=np.array(g) if any(g) else None,
@@ -144,7 +144,7 @@ class Simulation:
                       self.physics, dissipation=info.dissipation, dt=dt,
                       held=None if self._geometry_due() else self.geometry,
                       **self._energy_terms)
-        self.geometry = {name: row[name] for name in ("volume", "surface_energy")}
+        self.geometry = {"volume": row["volume"]}
         self.dissipated += dt * row["dissipation_rate"]
         row.update(step=self.state.step, time=self.state.time, dt=dt,
                    n_free_surface=info.n_free_surface,

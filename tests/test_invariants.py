@@ -78,6 +78,19 @@ def test_a_drop_has_the_surface_energy_of_its_perimeter(comm):
     assert row["total_energy"] == pytest.approx(row["surface_energy"], rel=1e-12)
 
 
+BOX = 'shape = "box"\nmin = [{lo}, -0.5]\nmax = [{hi}, 0.5]'
+
+
+def test_blocks_apart_have_the_surface_energy_of_their_outlines(comm):
+    """The surface through the outline particles of a lattice box (side 1: 4.0) and of two
+    boxes 2 spacings apart (8.0: nothing bridges the gap before the surfaces meet), exactly."""
+    one = _row(comm, drop_text(body=BOX.format(lo=-0.5, hi=0.5)), sigma=1.0)
+    two = _row(comm, drop_text(body=BOX.format(lo=-1.1, hi=-0.1) + "\n[[body]]\n"
+                               + BOX.format(lo=0.1, hi=1.1)), sigma=1.0)
+    assert one["surface_energy"] == pytest.approx(4.0, rel=1e-12)
+    assert two["surface_energy"] == pytest.approx(8.0, rel=1e-12)
+
+
 def test_a_column_at_rest_has_its_potential_energy(comm):
     """rho g W H^2 / 2 for the 0.4 x 0.4 column (measured +0.24%: the masses take the whole
     strips to the walls); its volume counts half a spacing beyond its outer particles toward

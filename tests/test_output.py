@@ -79,7 +79,8 @@ def _rows(comm, out, geometry_every):
 def test_the_volume_is_measured_at_its_cadence_and_held_in_between(comm, tmp_path):
     """geometry_every = 4: measured at the first row, steps 4 and 8, the row before the snapshot
     at t = 0.06 (step 6) and the last (11), equal there to the measure of every row; held
-    elsewhere. Without surface tension the default is 10."""
+    elsewhere. The default is 10, with surface tension too (the surface energy needs no
+    triangulation: diagnostics.surface_length)."""
     out = comm.bcast(str(tmp_path), root=0)
     every = _rows(comm, os.path.join(out, "every"), 1)
     sparse = _rows(comm, os.path.join(out, "sparse"), 4)
@@ -94,7 +95,7 @@ def test_the_volume_is_measured_at_its_cadence_and_held_in_between(comm, tmp_pat
             assert held["volume"] == sparse[k - 1]["volume"]
         assert held["kinetic_energy"] == pytest.approx(full["kinetic_energy"], rel=1e-12)
     assert drop_scene(fluid="viscosity = 0.1").output["geometry_every"] == 10
-    assert drop_scene().output["geometry_every"] == 1  # surface tension: every row
+    assert drop_scene().output["geometry_every"] == 10
 
 
 def test_plot_and_export_read_what_the_ranks_wrote(comm, tmp_path):
