@@ -13,6 +13,18 @@ from .neighbours import Neighbours, find_neighbours
 from .parallel import Halo
 
 
+JITTER = 1e-6  # of h: id_jitter's largest displacement
+
+
+def id_jitter(ids, h):
+    """A displacement of at most JITTER h per point that depends on its permanent id alone (the
+    same on every rank): ((a, b) / 2^32 - 1/2) JITTER h, a and b integer hashes of the id."""
+    k = np.asarray(ids).astype(np.uint64)
+    hashes = [((k * np.uint64(m) + np.uint64(c)) >> np.uint64(16)) % np.uint64(2 ** 32)
+              for m, c in ((2654435761, 12345), (2246822519, 67890))]
+    return (np.stack(hashes, axis=1) / 2.0 ** 32 - 0.5) * (JITTER * h)
+
+
 @dataclass
 class LocalView:
     """halo, local positions, kinds, normals and permanent ids (owned first, then ghosts), the
@@ -123,10 +135,15 @@ class LocalView:
 
     def triangles(self):
         """The Delaunay triangles of the local particles (corner indices; none where all lie on
-        a line), computed once: the diagnostics and particle management share them."""
+        a line), computed once: the diagnostics and particle management share them. The points
+        are triangulated moved by id_jitter, so that four cocircular ones (every cell of a
+        lattice) are split the same way on every rank: split by Qhull's choice, a lattice box's
+        volume, which counts each triangle on the rank of its lowest-id corner, measured 1.21 on
+        2 ranks against 1.20 on one (two triangles counted twice at the ranks' seam)."""
         if self._triangles is None:
             try:
-                self._triangles = Delaunay(self.x).simplices if len(self.x) >= 3 else None
+                moved = self.x + id_jitter(self.ids, self.neighbours.radius)
+                self._triangles = Delaunay(moved).simplices if len(self.x) >= 3 else None
             except QhullError:
                 self._triangles = None
             if self._triangles is None:

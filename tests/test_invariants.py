@@ -91,6 +91,14 @@ def test_blocks_apart_have_the_surface_energy_of_their_outlines(comm):
     assert two["surface_energy"] == pytest.approx(8.0, rel=1e-12)
 
 
+def test_a_lattice_box_has_one_volume_on_any_number_of_ranks(comm):
+    """The box of side 1 (its outline particles) and the skin: 1.0 + 0.05 x 4.0, however the
+    ranks split it (the cocircular cells of the lattice triangulated alike on every rank:
+    view.id_jitter; before, 1.21 on 2 ranks)."""
+    assert _row(comm, drop_text(body=BOX.format(lo=-0.5, hi=0.5)))["volume"] == \
+        pytest.approx(1.2, rel=1e-9)
+
+
 def test_a_column_at_rest_has_its_potential_energy(comm):
     """rho g W H^2 / 2 for the 0.4 x 0.4 column (measured +0.24%: the masses take the whole
     strips to the walls); its volume counts half a spacing beyond its outer particles toward
