@@ -36,7 +36,7 @@ COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", 
            "surface_energy", "dissipated_energy", "total_energy", "divergence_max",
            "divergence_rms", "wall_seconds")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
-TANGENT_CONE = 0.5  # cos 60 degrees: surface_length's neighbours lie this near the tangent
+TANGENT_CONE = 0.5  # cos 60 degrees: surface_length's segments lie this near the tangent
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
 _EDGES = ((0, 1), (1, 2), (2, 0))
 
@@ -195,12 +195,14 @@ def surface_edges(state, view, triangles):
 
 def surface_length(state, view):
     """This rank's share of the free surface's length, sum_i (d_i^+ + d_i^-) / 2 over the owned
-    free-surface particles: d^+- the distance to the nearest free-surface neighbour on either
-    side along the particle's tangent t = (-n_y, n_x) (within TANGENT_CONE of it, on the same
-    side of the fluid: n_i . n_j > 0), 0 on a side with none (where the surface meets a wall).
-    It needs no triangulation, and two surfaces add nothing until their flags say they have met
-    (the Delaunay edges bridged the gap first: a collision's surface energy jumped 3% in the step
-    before contact)."""
+    free-surface particles: d^+- the distance to the nearest free-surface neighbour j on either
+    side of the particle's tangent t_i = (-n_y, n_x), the segment within TANGENT_CONE of the
+    tangent of the mean normal n_i + n_j (with i's own tangent, a wedge's tip particle, its
+    neighbours 80 degrees off it, counted nothing and the wedge's surface energy rose 1.1% as
+    the tip rounded) and on the same side of the fluid (n_i . n_j > 0); 0 on a side with none
+    (where the surface meets a wall). It needs no triangulation, and two surfaces add nothing
+    until their flags say they have met (the Delaunay edges bridged the gap first: a
+    collision's surface energy jumped 3% in the step before contact)."""
     surface_l = view.extend(state["free_surface"]) & view.fluid_l
     normal_l = view.extend(state["normal"])
     nbrs = view.neighbours
@@ -210,9 +212,11 @@ def surface_length(state, view):
     n_i = normal_l[rows]
     d = view.x[idx] - view.x[rows]
     distance = np.linalg.norm(d, axis=1)
-    along = n_i[:, 0] * d[:, 1] - n_i[:, 1] * d[:, 0]  # d . t
+    along = n_i[:, 0] * d[:, 1] - n_i[:, 1] * d[:, 0]  # d . t_i: the side of i
+    mean = n_i + normal_l[idx]  # the surface's normal between i and j
+    across = mean[:, 0] * d[:, 1] - mean[:, 1] * d[:, 0]
     pick = ((np.einsum("ij,ij->i", n_i, normal_l[idx]) > 0.0)
-            & (np.abs(along) >= TANGENT_CONE * distance))
+            & (np.abs(across) >= TANGENT_CONE * distance * np.linalg.norm(mean, axis=1)))
     nearest = np.full((2, state.n), np.inf)
     np.minimum.at(nearest, ((along[pick] < 0.0).astype(np.int64), rows[pick]), distance[pick])
     return 0.5 * np.where(np.isfinite(nearest), nearest, 0.0).sum()
