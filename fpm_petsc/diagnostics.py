@@ -206,20 +206,23 @@ def surface_length(state, view):
     surface_l = view.extend(state["free_surface"]) & view.fluid_l
     normal_l = view.extend(state["normal"])
     nbrs = view.neighbours
-    rows = nbrs.rows()
-    pick = surface_l[rows] & surface_l[nbrs.idx]
-    rows, idx = rows[pick], nbrs.idx[pick]
+    pairs = np.flatnonzero(surface_l[nbrs.rows()] & surface_l[nbrs.idx])  # the few entries
+    rows, idx = nbrs.rows()[pairs], nbrs.idx[pairs]
     n_i = normal_l[rows]
     d = view.x[idx] - view.x[rows]
-    distance = np.linalg.norm(d, axis=1)
     along = n_i[:, 0] * d[:, 1] - n_i[:, 1] * d[:, 0]  # d . t_i: the side of i
     mean = n_i + normal_l[idx]  # the surface's normal between i and j
     across = mean[:, 0] * d[:, 1] - mean[:, 1] * d[:, 0]
-    pick = ((np.einsum("ij,ij->i", n_i, normal_l[idx]) > 0.0)
-            & (np.abs(across) >= TANGENT_CONE * distance * np.linalg.norm(mean, axis=1)))
-    nearest = np.full((2, state.n), np.inf)
-    np.minimum.at(nearest, ((along[pick] < 0.0).astype(np.int64), rows[pick]), distance[pick])
-    return 0.5 * np.where(np.isfinite(nearest), nearest, 0.0).sum()
+    segment = ((np.einsum("ij,ij->i", n_i, normal_l[idx]) > 0.0)
+               & (np.abs(across) >= TANGENT_CONE * np.linalg.norm(d, axis=1)
+                  * np.linalg.norm(mean, axis=1)))
+    length = 0.0
+    for side in (along >= 0.0, along < 0.0):
+        keep = np.zeros(len(nbrs.idx), dtype=bool)
+        keep[pairs[segment & side]] = True
+        nearest, distance = nbrs.nearest(view.x, keep)
+        length += distance[nearest >= 0].sum()
+    return 0.5 * length
 
 
 def fluid_volume(comm, state, view, triangles, areas, edges, spacing):

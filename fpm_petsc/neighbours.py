@@ -45,6 +45,20 @@ class Neighbours:
         """How many neighbours of each owned particle are marked in the local mask `marked`."""
         return np.bincount(self.rows(), weights=marked[self.idx], minlength=self.n_rows)
 
+    def nearest(self, x_local, keep):
+        """(neighbour, distance) of each owned particle's nearest neighbour among the entries
+        marked in `keep` (a mask over idx): its local index (the first listed of equally near
+        ones) and the distance; -1 and inf where none is marked."""
+        rows, idx = self.rows()[keep], self.idx[keep]
+        d2 = ((x_local[idx] - x_local[rows]) ** 2).sum(axis=1)
+        order = np.lexsort((d2, rows))  # each row's entries, nearest first
+        first = order[np.r_[True, rows[order][1:] != rows[order][:-1]]] if len(order) else order
+        neighbour = np.full(self.n_rows, -1, dtype=np.int64)
+        distance = np.full(self.n_rows, np.inf)
+        neighbour[rows[first]] = idx[first]
+        distance[rows[first]] = np.sqrt(d2[first])
+        return neighbour, distance
+
     def subset(self, keep):
         """The lists with only the entries where `keep` (a mask over idx) is True."""
         rows = self.rows()[keep]

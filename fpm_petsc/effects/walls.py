@@ -45,15 +45,10 @@ def reached_by_fluid(state, view, spacing):
     wall"). A random fill's gaps along a wall are bulk fluid, not surface, and stay reached. A
     wall particle with no fluid within h is not reached (nor covered_by_fluid)."""
     surface_l = view.extend(state["free_surface"])
-    nbrs = view.fluid_neighbours(state["kind"] == WALL)
-    rows = nbrs.rows()
-    d2 = ((view.x[nbrs.idx] - view.x[rows]) ** 2).sum(axis=1)
-    order = np.lexsort((d2, rows))  # each row's entries, nearest first
-    first = order[np.r_[True, rows[order][1:] != rows[order][:-1]]] if len(order) else order
-    reached = np.zeros(state.n, dtype=bool)
-    reached[rows[first]] = ((d2[first] < (WALL_CONTACT * spacing) ** 2)
-                            | ~surface_l[nbrs.idx[first]])
-    return reached
+    nbrs = view.neighbours
+    keep = view.fluid_l[nbrs.idx] & (state["kind"] == WALL)[nbrs.rows()]
+    nearest, distance = nbrs.nearest(view.x, keep)
+    return (nearest >= 0) & ((distance < WALL_CONTACT * spacing) | ~surface_l[nearest])
 
 
 def tangential(vectors, normals):
