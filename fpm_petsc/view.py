@@ -4,9 +4,9 @@ ghost) arrays and the neighbour lists, with what several parts of the step deriv
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import Delaunay, QhullError
+from scipy.spatial import Delaunay, QhullError, cKDTree
 
-from . import wls
+from . import surface, wls
 from .geometry import FLUID
 from .kernels.taylor import weight
 from .neighbours import Neighbours, find_neighbours
@@ -14,6 +14,9 @@ from .parallel import Halo
 
 
 JITTER = 1e-6  # of h: id_jitter's largest displacement
+# large_triangles(r) keeps the circumradii above LARGE r (the jitter moves a circumradius by far
+# less than 1%) and triangulates the rims of empty discs of RIM r (a margin for round-off).
+LARGE, RIM = 0.99, 0.98
 
 
 def id_jitter(ids, h):
@@ -141,14 +144,58 @@ class LocalView:
         volume, which counts each triangle on the rank of its lowest-id corner, measured 1.21 on
         2 ranks against 1.20 on one (two triangles counted twice at the ranks' seam)."""
         if self._triangles is None:
-            try:
-                moved = self.x + id_jitter(self.ids, self.neighbours.radius)
-                self._triangles = Delaunay(moved).simplices if len(self.x) >= 3 else None
-            except QhullError:
-                self._triangles = None
-            if self._triangles is None:
-                self._triangles = np.zeros((0, 3), dtype=np.int64)
+            self._triangles = _delaunay(self._moved())
         return self._triangles
+
+    def large_triangles(self, radius):
+        """The triangles of triangles() whose circumradius exceeds LARGE radius (so every one
+        whose circumradius, of the points moved or not, exceeds radius), without triangulating
+        every particle: a corner of such a triangle is on the rim of an empty disc (its
+        circumdisc), so only the particles on the rim of an empty disc of RIM radius are
+        triangulated (surface.detect, every particle blocking), and of their triangles those
+        with no particle inside the circumcircle are the triangles of all the particles.
+        Particle management's holes are such triangles (at 99,150 particles, 0.9 s a pass for
+        every triangle)."""
+        moved = self._moved()
+        n = len(moved)
+        if n < 3:
+            return np.zeros((0, 3), dtype=np.int64)
+        every = np.ones(n, dtype=bool)
+        rim = np.flatnonzero(surface.detect(moved, np.arange(n), every, ~every,
+                                            np.zeros_like(moved), RIM * radius))
+        triangles = rim[_delaunay(moved[rim])]
+        centre, circumradius = circumcircles(moved[triangles])
+        large = circumradius > LARGE * radius
+        triangles, centre, circumradius = triangles[large], centre[large], circumradius[large]
+        if not len(triangles):
+            return triangles
+        nearest, _ = cKDTree(moved).query(centre)
+        return triangles[nearest >= circumradius * (1.0 - 1e-10)]
+
+    def _moved(self):
+        return self.x + id_jitter(self.ids, self.neighbours.radius)
+
+
+def _delaunay(points):
+    """The Delaunay triangles (corner indices) of the points; none where there are fewer than
+    three or all lie on a line."""
+    try:
+        if len(points) >= 3:
+            return Delaunay(points).simplices
+    except QhullError:
+        pass
+    return np.zeros((0, 3), dtype=np.int64)
+
+
+def circumcircles(corners):
+    """(centres, radii) of the circles through the triangles' corners (t, 3, 2)."""
+    a, b = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    d = 2 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+    aa, bb = (a * a).sum(axis=1), (b * b).sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        offset = np.stack([(b[:, 1] * aa - a[:, 1] * bb) / d,
+                           (a[:, 0] * bb - b[:, 0] * aa) / d], axis=1)
+    return corners[:, 0] + offset, np.hypot(offset[:, 0], offset[:, 1])
 
 
 @dataclass(frozen=True)

@@ -126,6 +126,29 @@ def test_management_keeps_the_mass_and_a_merge_the_momentum(comm):
     assert global_sum(comm, (sim.state["mass"] <= 0).sum() * 1.0) == 0
 
 
+@pytest.mark.parametrize("spacings", [0.6, 0.8, 1.0])
+def test_the_large_triangles_are_those_of_the_whole_triangulation(comm, spacings):
+    """LocalView.large_triangles (the rims of empty discs triangulated alone) gives the
+    triangles of the Delaunay triangulation of every local particle whose circumradius exceeds
+    LARGE r, on a random drop with a hole, on every rank."""
+    from fpm_petsc.view import LARGE, circumcircles
+
+    sim = Simulation(comm, drop_scene(layout="random"), quiet=True)
+    state = sim.state
+    keep = np.linalg.norm(state["x"] - HOLE_CENTRE, axis=1) > HOLE
+    state.arrays = {k: v[keep] for k, v in state.arrays.items()}
+    sim.stepper.views.forget()
+    view = sim.stepper.views.current(state)
+    radius = spacings * 0.1
+    every = view.triangles()
+    _, circumradius = circumcircles(view._moved()[every])
+    expected = every[circumradius > LARGE * radius]
+    found = view.large_triangles(radius)
+    assert {tuple(sorted(t)) for t in found.tolist()} == \
+        {tuple(sorted(t)) for t in expected.tolist()}
+    assert comm.allreduce(len(expected)) > 0
+
+
 @pytest.mark.parametrize("periodic", [False, True])
 def test_the_fills_chosen_are_the_sequential_choice(comm, periodic):
     """_choose_fills (candidate pairs found once by a tree) chooses exactly what the plain rule

@@ -35,6 +35,7 @@ from ..kernels import get as kernels
 from ..kernels.taylor import value_weights
 from ..parallel import gathered, global_count
 from ..surface import SURFACE_TOLERANCE, beyond_surface
+from ..view import circumcircles
 from .base import Part
 
 FILL_SHARE = 0.25  # of each corner's mass goes to the particle that fills its triangle's hole
@@ -112,8 +113,10 @@ def manage(comm, state, local, settings, physics, walls):
     pairs, where = _merge_candidates(x_l, ids_l, fluid_l, state.n, settings.merge_distance * dx)
     pairs = _choose_pairs(comm, pairs)
     merging = {i for pair in pairs for i in pair}
-    fills = _fill_candidates(x_l, local.triangles(), ids_l, fluid_l, surface_l, normal_l, state.n,
-                             settings, dx, walls, domain)
+    # a hole's point is farther than fill_gap dx from its corners: its circumradius is larger
+    large = local.large_triangles(settings.fill_gap * dx)
+    fills = _fill_candidates(x_l, large, ids_l, fluid_l, surface_l, normal_l, state.n, settings,
+                             dx, walls, domain)
     fills = _choose_fills(comm, fills, settings.fill_gap * dx, merging, domain)
 
     arrays = state.arrays
@@ -185,7 +188,7 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
     triangles, c, edges = triangles[short], c[short], edges[short]
     if not len(triangles):
         return []
-    points = _circumcentres(c)
+    points, _ = circumcircles(c)
     squared = edges ** 2
     longest = np.argmax(edges, axis=1)
     obtuse = 2 * squared.max(axis=1) > squared.sum(axis=1)
@@ -205,16 +208,6 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
     keys = ids_l[triangles]
     return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k]))
             for k in np.flatnonzero(hole)]
-
-
-def _circumcentres(c):
-    """Centres of the circles through the triangles' corners c[:, 0..2]."""
-    a, b = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
-    d = 2 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-    aa, bb = (a * a).sum(axis=1), (b * b).sum(axis=1)
-    ux = (b[:, 1] * aa - a[:, 1] * bb) / d
-    uy = (a[:, 0] * bb - b[:, 0] * aa) / d
-    return c[:, 0] + np.stack([ux, uy], axis=1)
 
 
 def _choose_fills(comm, candidates, separation, merging=(), domain=None):
