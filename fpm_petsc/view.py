@@ -21,11 +21,22 @@ LARGE, RIM = 0.99, 0.98
 
 def id_jitter(ids, h):
     """A displacement of at most JITTER h per point that depends on its permanent id alone (the
-    same on every rank): ((a, b) / 2^32 - 1/2) JITTER h, a and b integer hashes of the id."""
+    same on every rank): ((a, b) / 2^32 - 1/2) JITTER h, a and b the top 32 bits of two
+    splitmix64 hashes of the id, so that neighbouring ids move independently (a multiplicative
+    hash moved consecutive ids alike to 1e-5 of JITTER h, and four of them on a circle stayed
+    on it to round-off)."""
     k = np.asarray(ids).astype(np.uint64)
-    hashes = [((k * np.uint64(m) + np.uint64(c)) >> np.uint64(16)) % np.uint64(2 ** 32)
-              for m, c in ((2654435761, 12345), (2246822519, 67890))]
+    with np.errstate(over="ignore"):
+        hashes = [_splitmix64(k + np.uint64(stream) * np.uint64(0x9E3779B97F4A7C15))
+                  >> np.uint64(32) for stream in (1, 2)]
     return (np.stack(hashes, axis=1) / 2.0 ** 32 - 0.5) * (JITTER * h)
+
+
+def _splitmix64(z):
+    """The splitmix64 finaliser of the uint64 array z (wrapping arithmetic)."""
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
 
 
 @dataclass

@@ -99,6 +99,17 @@ def test_a_lattice_box_has_one_volume_on_any_number_of_ranks(comm):
         pytest.approx(1.2, rel=1e-9)
 
 
+def test_neighbouring_ids_are_moved_independently():
+    """view.id_jitter: consecutive ids get displacements as far apart as independent uniform
+    ones (the mean |difference| of two is a third of the range), so four points of a ring
+    with consecutive ids leave their circle (a multiplicative hash gave 9e-6 of the range)."""
+    from fpm_petsc.view import JITTER, id_jitter
+
+    jitter = id_jitter(np.arange(1000, 3000), 1.0) / JITTER
+    assert np.abs(jitter).max() <= 0.5
+    assert np.abs(np.diff(jitter, axis=0)).mean() == pytest.approx(1 / 3, rel=0.05)
+
+
 def test_a_column_at_rest_has_its_potential_energy(comm):
     """rho g W H^2 / 2 for the 0.4 x 0.4 column (measured +0.24%: the masses take the whole
     strips to the walls); its volume counts half a spacing beyond its outer particles toward
