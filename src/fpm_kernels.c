@@ -209,17 +209,14 @@ static double sym_pinv(int n, double *a, double *inv, double rel) {
     return emin;
 }
 
-/* Eigenvalues (ascending order not implied) of the symmetric n x n matrix a (destroyed):
- * Householder reduction to a tridiagonal T = Q^T A Q, then the implicit QL iteration with
- * Wilkinson shifts on T (eigenvalues only). A few hundred flops at n = 5, against the
- * thousands of the Jacobi rotations of sym_eig, which also form the eigenvectors. */
-static void sym_eigenvalues(int n, double *a, double *ev) {
-    double e[FPM_MAX_UNKNOWNS];
+/* The symmetric n x n matrix a (destroyed) reduced to a tridiagonal T = Q^T A Q by Householder
+ * reflections: diagonal d, off-diagonal e (e[k] between k and k + 1; e[n - 1] = 0). */
+static void tridiagonalise(int n, double *a, double *d, double *e) {
     for (int k = 0; k < n - 2; ++k) { /* zero column k below the sub-diagonal */
         double s2 = 0.0;
         for (int i = k + 1; i < n; ++i) s2 += a[i * n + k] * a[i * n + k];
         const double x0 = a[(k + 1) * n + k];
-        ev[k] = a[k * n + k];
+        d[k] = a[k * n + k];
         if (s2 - x0 * x0 <= 0.0) { e[k] = x0; continue; } /* already tridiagonal here */
         const double alpha = -copysign(sqrt(s2), x0);
         e[k] = alpha;
@@ -241,42 +238,41 @@ static void sym_eigenvalues(int n, double *a, double *ev) {
             for (int j = k + 1; j < n; ++j) a[i * n + j] -= p[i] * v[j] + v[i] * p[j];
     }
     if (n >= 2) {
-        ev[n - 2] = a[(n - 2) * n + n - 2];
+        d[n - 2] = a[(n - 2) * n + n - 2];
         e[n - 2] = a[(n - 1) * n + n - 2];
     }
-    ev[n - 1] = a[(n - 1) * n + n - 1];
+    d[n - 1] = a[(n - 1) * n + n - 1];
     e[n - 1] = 0.0;
-    /* Implicit QL on (ev, e): deflate from the top, one Givens sweep per shifted iteration. */
-    for (int l = 0; l < n; ++l) {
-        for (int iter = 0; iter < 60; ++iter) {
-            int m = l;
-            for (; m < n - 1; ++m)
-                if (fabs(e[m]) <= 2.2e-16 * (fabs(ev[m]) + fabs(ev[m + 1]))) break;
-            if (m == l) break;
-            double g = (ev[l + 1] - ev[l]) / (2.0 * e[l]);
-            double r = sqrt(g * g + 1.0);
-            g = ev[m] - ev[l] + e[l] / (g + copysign(r, g));
-            double s = 1.0, c = 1.0, shift = 0.0;
-            int i = m - 1, underflow = 0;
-            for (; i >= l; --i) {
-                const double f = s * e[i], b = c * e[i];
-                r = sqrt(f * f + g * g);
-                e[i + 1] = r;
-                if (r == 0.0) { ev[i + 1] -= shift; e[m] = 0.0; underflow = 1; break; }
-                s = f / r;
-                c = g / r;
-                g = ev[i + 1] - shift;
-                r = (ev[i] - g) * s + 2.0 * c * b;
-                shift = s * r;
-                ev[i + 1] = g + shift;
-                g = c * r - b;
-            }
-            if (underflow) continue;
-            ev[l] -= shift;
-            e[l] = g;
-            e[m] = 0.0;
-        }
+}
+
+/* p / p' at lam for p(lam) = det(T - lam I) of the tridiagonal (d, squared off-diagonal e2),
+ * by the three-term recurrence p_k = (d_k - lam) p_{k-1} - e2_{k-1} p_{k-2} and its derivative. */
+static double newton_ratio(int n, const double *d, const double *e2, double lam) {
+    double p_prev = 1.0, p = d[0] - lam, q_prev = 0.0, q = -1.0;
+    for (int k = 1; k < n; ++k) {
+        const double t = d[k] - lam;
+        const double p_next = t * p - e2[k - 1] * p_prev;
+        const double q_next = t * q - p - e2[k - 1] * q_prev;
+        p_prev = p; p = p_next;
+        q_prev = q; q = q_next;
     }
+    return p / q;
+}
+
+/* The eigenvalue of T nearest to `start`, a point beyond all of them (below them for
+ * direction +1, above for -1): Newton's iteration, monotone from there since every root of p
+ * is real; stops where a step is below round-off of `scale` or no longer moves that way. */
+static double outer_eigenvalue(int n, const double *d, const double *e2, double start,
+                               double direction, double scale) {
+    double lam = start;
+    for (int iter = 0; iter < 200; ++iter) {
+        const double step = newton_ratio(n, d, e2, lam);
+        const double next = lam - step;
+        if (!((next - lam) * direction > 0.0)) break; /* also NaN */
+        lam = next;
+        if (fabs(step) <= 1e-16 * scale) break;
+    }
+    return lam;
 }
 
 /* Cholesky factor L (lower triangle of a, in place; 1 / L_jj in inv_diag) of the symmetric
@@ -415,16 +411,29 @@ static double moment_matrix(int dim, int nm, const double *x, int64_t i, const i
     return wsum;
 }
 
-/* Smallest and largest eigenvalues of the symmetric nm x nm matrix a (kept). */
+/* Smallest and largest eigenvalues of the symmetric positive semi-definite nm x nm matrix a
+ * (kept): on its tridiagonal form, Newton's iteration from just below 0 (round-off may put the
+ * smallest a little below) and from the Gershgorin bound above. Ten-odd short recurrences
+ * against the Givens sweeps of a QL iteration for every eigenvalue. */
 static void eigen_range(int nm, const double *a, double *emin, double *emax) {
-    double work[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS], ev[FPM_MAX_UNKNOWNS];
+    double work[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS], d[FPM_MAX_UNKNOWNS], e[FPM_MAX_UNKNOWNS];
+    double e2[FPM_MAX_UNKNOWNS];
     memcpy(work, a, sizeof(double) * (size_t)(nm * nm));
-    sym_eigenvalues(nm, work, ev);
-    *emin = *emax = ev[0];
-    for (int p = 1; p < nm; ++p) {
-        if (ev[p] < *emin) *emin = ev[p];
-        if (ev[p] > *emax) *emax = ev[p];
+    tridiagonalise(nm, work, d, e);
+    double upper = 0.0;
+    for (int k = 0; k < nm; ++k) {
+        e2[k] = e[k] * e[k];
+        const double radius = fabs(e[k]) + (k > 0 ? fabs(e[k - 1]) : 0.0);
+        if (d[k] + radius > upper) upper = d[k] + radius;
     }
+    if (!(upper > 0.0)) { *emin = *emax = 0.0; return; }
+    *emax = outer_eigenvalue(nm, d, e2, upper * (1.0 + 1e-12), -1.0, upper);
+    double lower = 0.0;
+    for (int k = 0; k < nm; ++k) {
+        const double radius = fabs(e[k]) + (k > 0 ? fabs(e[k - 1]) : 0.0);
+        if (d[k] - radius < lower) lower = d[k] - radius;
+    }
+    *emin = outer_eigenvalue(nm, d, e2, fmax(lower, -1e-12 * upper), 1.0, upper);
 }
 
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
