@@ -378,24 +378,22 @@ FPM_INLINE double accumulate_moments(const int dim, const int nu, const int valu
                                      double *a) {
     const int64_t cap = s->cap;
     double wsum = 0.0;
+    double acc[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS] = {0}; /* the upper triangle, by rows */
     for (int64_t k = 0; k < nk; ++k) {
         double d[3], m[FPM_MAX_UNKNOWNS];
         const double w = offset_weight(dim, x, i, nbrs[k], inv_h, alpha, d);
         m[0] = 1.0;
         monomials(dim, d, m + value);
-        for (int p = 0; p < nu; ++p) {
+        for (int p = 0, t = 0; p < nu; ++p) {
+            const double wmp = w * m[p];
             s->m[p * cap + k] = m[p];
-            s->wm[p * cap + k] = w * m[p];
+            s->wm[p * cap + k] = wmp;
+            for (int q = p; q < nu; ++q, ++t) acc[t] += wmp * m[q];
         }
         wsum += w;
     }
-    for (int p = 0; p < nu; ++p) {
-        double acc[FPM_MAX_UNKNOWNS] = {0};
-        const double *wm = s->wm + p * cap;
-        for (int64_t k = 0; k < nk; ++k)
-            for (int q = p; q < nu; ++q) acc[q] += wm[k] * s->m[q * cap + k];
-        for (int q = p; q < nu; ++q) a[p * nu + q] = a[q * nu + p] = acc[q];
-    }
+    for (int p = 0, t = 0; p < nu; ++p)
+        for (int q = p; q < nu; ++q, ++t) a[p * nu + q] = a[q * nu + p] = acc[t];
     return wsum;
 }
 
