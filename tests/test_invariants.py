@@ -13,6 +13,7 @@ from scenes import drop_text
 from test_hydrostatic import TANK
 
 MU = 0.1
+WEDGE = 'shape = "polygon"\nvertices = [[0.0, 0.0], [3.0, -0.52898], [3.0, 0.52898]]'
 
 
 def _row(comm, text, velocity=None, gravity=None, sigma=0.0):
@@ -89,6 +90,19 @@ def test_blocks_apart_have_the_surface_energy_of_their_outlines(comm):
                                + BOX.format(lo=0.1, hi=1.1)), sigma=1.0)
     assert one["surface_energy"] == pytest.approx(4.0, rel=1e-12)
     assert two["surface_energy"] == pytest.approx(8.0, rel=1e-12)
+
+
+def test_a_wedge_has_the_surface_energy_of_its_outline_tip_included(comm):
+    """The 20-degree wedge of cases/hard/cloud_wedge.toml: the surface through its outline
+    particles is the perimeter of their convex hull (7.1505), to round-off. With each
+    particle's own tangent the tip's neighbours, 80 degrees off it, were no segment of it."""
+    from scipy.spatial import ConvexHull
+
+    text = drop_text(body=WEDGE)
+    row = _row(comm, text, sigma=1.0)
+    sim = Simulation(comm, parse(text, "wedge.toml"), quiet=True)
+    outline = ConvexHull(np.concatenate(comm.allgather(sim.state["x"]))).area
+    assert row["surface_energy"] == pytest.approx(outline, rel=1e-12)
 
 
 def test_a_lattice_box_has_one_volume_on_any_number_of_ranks(comm):
