@@ -63,7 +63,9 @@ class Neighbours:
         """The lists with only the entries where `keep` (a mask over idx) is True."""
         rows = self.rows()[keep]
         ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=self.n_rows))])
-        return Neighbours(ptr=ptr.astype(self.ptr.dtype), idx=self.idx[keep], radius=self.radius)
+        kept = Neighbours(ptr=ptr.astype(self.ptr.dtype), idx=self.idx[keep], radius=self.radius)
+        kept.__dict__["_rows"] = rows  # rows()'s cache: the entries' rows are these
+        return kept
 
 
 def find_neighbours(x_local, n_owned, radius, backend="compiled"):
