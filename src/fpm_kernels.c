@@ -418,19 +418,15 @@ static void eigen_range(int nm, const double *a, double *emin, double *emax) {
     double e2[FPM_MAX_UNKNOWNS];
     memcpy(work, a, sizeof(double) * (size_t)(nm * nm));
     tridiagonalise(nm, work, d, e);
-    double upper = 0.0;
+    double lower = 0.0, upper = 0.0; /* the Gershgorin bounds, and 0 */
     for (int k = 0; k < nm; ++k) {
         e2[k] = e[k] * e[k];
         const double radius = fabs(e[k]) + (k > 0 ? fabs(e[k - 1]) : 0.0);
         if (d[k] + radius > upper) upper = d[k] + radius;
+        if (d[k] - radius < lower) lower = d[k] - radius;
     }
     if (!(upper > 0.0)) { *emin = *emax = 0.0; return; }
     *emax = outer_eigenvalue(nm, d, e2, upper * (1.0 + 1e-12), -1.0, upper);
-    double lower = 0.0;
-    for (int k = 0; k < nm; ++k) {
-        const double radius = fabs(e[k]) + (k > 0 ? fabs(e[k - 1]) : 0.0);
-        if (d[k] - radius < lower) lower = d[k] - radius;
-    }
     *emin = outer_eigenvalue(nm, d, e2, fmax(lower, -1e-12 * upper), 1.0, upper);
 }
 
