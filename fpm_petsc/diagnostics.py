@@ -1,7 +1,8 @@
 """The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks.
 
-The volume is the area of the fluid's Delaunay triangles (fluid_triangles) and the skin of half
-a spacing beyond the free-surface particles (fluid_volume). Each particle carries its mass m_i
+The volume is the area of the fluid's Delaunay triangles (fluid_triangles), the skin of half
+a spacing beyond the free-surface particles and a spacing squared for a particle in none
+(fluid_volume). Each particle carries its mass m_i
 (start.weigh: rho times its own first volume, particle_volumes: its Voronoi share of them;
 particle management moves mass between particles and keeps the total). With them:
 
@@ -229,13 +230,19 @@ def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
     """The fluid's volume: the area of the fluid triangles (each counted by the owner of its
     lowest-id corner; of those with a boundary corner, the boundary_share) and the skin of half
     a spacing that the free-surface particles stand for beyond their own centres, spacing / 2
-    times the free surface's length (collective). Without the skin, two surfaces that meet
-    added the width of the gap between them at once (3.4% of two colliding unit blocks)."""
+    times the free surface's length, and spacing^2 for each fluid particle in no fluid triangle
+    (a droplet of one particle, a filament one particle thick: 68 of the 1,621 particles of
+    the rotating square's arms at omega t = 8 counted nothing before) (collective). Without the
+    skin, two surfaces that meet added the width of the gap between them at once (3.4% of two
+    colliding unit blocks)."""
     lowest = triangles[np.arange(len(triangles)), np.argmin(view.ids[triangles], axis=1)]
     skin = 0.5 * spacing * edges[2][edges[3]].sum()
     share = boundary_share(view.x[triangles], view.fluid_l[triangles], view.normal[triangles],
                            spacing)
-    return global_sum(comm, (share * areas)[lowest < state.n].sum() + skin)
+    in_triangle = np.zeros(len(view.x), dtype=bool)
+    in_triangle[triangles[view.fluid_l[triangles]]] = True
+    lone = np.count_nonzero(view.fluid_l[:state.n] & ~in_triangle[:state.n])  # owned ones
+    return global_sum(comm, (share * areas)[lowest < state.n].sum() + skin + lone * spacing ** 2)
 
 
 def voronoi_shares(corners, areas):

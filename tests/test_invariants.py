@@ -113,6 +113,25 @@ def test_a_lattice_box_has_one_volume_on_any_number_of_ranks(comm):
         pytest.approx(1.2, rel=1e-9)
 
 
+def test_a_lone_droplet_counts_its_own_square(comm):
+    """A fluid particle in no fluid triangle (a droplet of one particle thrown off a splash, a
+    filament one particle thick) counts spacing^2: the box of the test above, 1.2, and one
+    particle 2 box widths off, 1.21, on any number of ranks (before, the droplet counted 0)."""
+    sim = Simulation(comm, parse(drop_text(body=BOX.format(lo=-0.5, hi=0.5)), "lone.toml"),
+                     quiet=True)
+    state = sim.state
+    if comm.rank == 0:
+        droplet = {name: values[:1].copy() for name, values in state.arrays.items()}
+        droplet["x"][0, :2] = (2.5, 0.0)
+        droplet["ids"][0] = 10 ** 6
+        state.append(droplet)
+    view, _, _ = sim.stepper.geometry(state)
+    row = measure(comm, state, view, sim.physics)
+    view.destroy()
+    assert row["n_fluid"] == 122
+    assert row["volume"] == pytest.approx(1.2 + 0.1 ** 2, rel=1e-9)
+
+
 def test_neighbouring_ids_are_moved_independently():
     """view.id_jitter: consecutive ids get displacements as far apart as independent uniform
     ones (the mean |difference| of two is a third of the range), so four points of a ring
