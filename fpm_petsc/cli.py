@@ -129,7 +129,8 @@ def _print_quality(summary):
           f"{inv['momentum_change']:.3g} (first |P| {inv.get('first_momentum', 0.0):.3g}), "
           f"angular momentum change {inv['angular_momentum_change']:.3g} (first "
           f"{inv.get('first_angular_momentum', 0.0):.3g}), total + dissipated energy rose by "
-          f"{inv['energy_rise']:.3g} (first {inv.get('first_total_energy', 0.0):.3g}), "
+          f"{inv['energy_rise']:.3g} (first {inv.get('first_total_energy', 0.0):.3g}), total "
+          f"energy + viscous work by {inv.get('work_energy_rise', 0.0):.3g}, "
           f"smallest dt {inv['smallest_dt']:.3g}")
     print(f"accuracy:   |div v| dt after the correction max {acc['divergence_max']:.2e}, mean "
           f"RMS {acc['divergence_rms_mean']:.2e}; pressure residual max "

@@ -35,7 +35,7 @@ COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", 
            "fallback_rows", "particles_added", "particles_removed", "particles_entered",
            "particles_left", "particles_clamped", "filter_damping", "potential_energy",
            "surface_energy", "dissipated_energy", "total_energy", "divergence_max",
-           "divergence_rms", "wall_seconds")
+           "divergence_rms", "wall_seconds", "viscous_work")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
 TANGENT_CONE = 0.5  # cos 60 degrees: surface_length's segments lie this near the tangent
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
@@ -43,12 +43,14 @@ _EDGES = ((0, 1), (1, 2), (2, 0))
 
 
 def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=None, dt=0.0,
-            held=None):
+            held=None, viscous_work=0.0):
     """The physical columns for the owned particles of all ranks (collective), with `view` the
     step's view of the positions the state now has; gravity (a vector or None), sigma and this
     rank's share of the viscous dissipation rate (viscosity.dissipation_share, or None) for the
     energies. The dissipation rate Phi is returned as "dissipation_rate" (not a column: the run
-    integrates it into dissipated_energy), the fluid's mass as "mass". dt: the step's. held:
+    integrates it into dissipated_energy), the fluid's mass as "mass", the step's viscous work
+    (this rank's share `viscous_work`, viscosity.viscous_work_share) summed over the ranks as
+    "viscous_work_step" (the run adds it up into viscous_work). dt: the step's. held:
     the geometry column of an earlier row ("volume") to use instead of measuring it (geometry:
     a Delaunay triangulation, a third of a step's cost)."""
     fluid = state["kind"] == FLUID
@@ -57,14 +59,15 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
     # the potential energy halfway along the next move (see the module's docstring)
     potential = -mass @ ((x + 0.5 * dt * v) @ gravity) if gravity is not None else 0.0
     local = np.concatenate([[len(x), mass.sum(), 0.5 * mass @ (v * v).sum(axis=1), potential,
-                             p.sum(), 0.0 if dissipation is None else dissipation],
+                             p.sum(), 0.0 if dissipation is None else dissipation,
+                             viscous_work],
                             mass @ v if len(v) else np.zeros(2),
                             mass @ x if len(x) else np.zeros(2),
                             _periodic_sums(x, mass, physics.domain)])
     sums = global_sum(comm, local)  # one reduction for every sum
-    n, total_mass, kinetic, potential, pressure, rate = int(round(sums[0])), *sums[1:6]
-    momentum, centre = sums[6:8], sums[8:10] / max(sums[1], 1e-300)
-    r = _offsets_from_centre(x, centre, sums[10:], physics.domain)
+    n, total_mass, kinetic, potential, pressure, rate, work = int(round(sums[0])), *sums[1:7]
+    momentum, centre = sums[7:9], sums[9:11] / max(sums[1], 1e-300)
+    r = _offsets_from_centre(x, centre, sums[11:], physics.domain)
     surface = sigma * global_sum(comm, surface_length(state, view)) if sigma > 0 else 0.0
     shape = held if held is not None else geometry(comm, state, view, physics.spacing)
     fluid_neighbours = view.count_neighbours(view.fluid_l)[fluid]
@@ -83,7 +86,7 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
         "volume": shape["volume"], "potential_energy": potential,
         "surface_energy": surface,
         "total_energy": kinetic + potential + surface,
-        "dissipation_rate": rate, "mass": total_mass,
+        "dissipation_rate": rate, "viscous_work_step": work, "mass": total_mass,
     }
 
 
@@ -286,13 +289,15 @@ def particle_volumes(state, view, triangles, areas, spacing):
 
 class Invariants:
     """What a run keeps, over its rows: the largest changes from the first row of the volume,
-    the momentum and the angular momentum, and the largest rise of total + dissipated energy
+    the momentum and the angular momentum, the largest rise of total + dissipated energy and of
+    total energy + viscous work
     (for summary.json; rank-independent: every rank sees the same rows)."""
 
     def __init__(self):
         self.first = None
         self.worst = {"volume_change": 0.0, "momentum_change": 0.0,
-                      "angular_momentum_change": 0.0, "energy_rise": 0.0}
+                      "angular_momentum_change": 0.0, "energy_rise": 0.0,
+                      "work_energy_rise": 0.0}
         self.smallest_dt = np.inf
 
     def update(self, row):
@@ -308,6 +313,9 @@ class Invariants:
         budget = row["total_energy"] + row["dissipated_energy"]
         w["energy_rise"] = max(w["energy_rise"], budget - f["total_energy"]
                                - f["dissipated_energy"])
+        w["work_energy_rise"] = max(w["work_energy_rise"], row["total_energy"]
+                                    + row["viscous_work"] - f["total_energy"]
+                                    - f["viscous_work"])
         self.smallest_dt = min(self.smallest_dt, row["dt"])
 
     def summary(self):

@@ -64,6 +64,7 @@ class Simulation:
         self.checkpoints = Checkpoints(comm, self.output, scene.checkpoint)
         self.particle_counts = dict.fromkeys(PARTICLE_COUNTS, 0)  # in this run
         self.dissipated = float(meta.get("dissipated_energy", 0.0))  # int Phi dt so far
+        self.viscous_work = float(meta.get("viscous_work", 0.0))  # the viscous steps' loss so far
         self.invariants = Invariants()
         self.geometry_every = scene.output["geometry_every"]
         self.geometry = None  # the last row's Delaunay column (the volume)
@@ -128,7 +129,7 @@ class Simulation:
         """Write a checkpoint of `state` (the current one by default) (collective)."""
         meta = {"next_output": self.next_output, "snapshot": self.snapshots.count,
                 "initial_volume": self.health.initial_volume or 0.0,
-                "dissipated_energy": self.dissipated}
+                "dissipated_energy": self.dissipated, "viscous_work": self.viscous_work}
         for part in self.parts:
             meta.update(part.checkpoint_meta())
         return self.checkpoints.write(state or self.state, meta, self.stepper.decomposition)
@@ -142,16 +143,19 @@ class Simulation:
     def _row(self, dt, info, wall):
         row = measure(self.comm, self.state, self.stepper.views.current(self.state),
                       self.physics, dissipation=info.dissipation, dt=dt,
+                      viscous_work=info.viscous_work,
                       held=None if self._geometry_due() else self.geometry,
                       **self._energy_terms)
         self.geometry = {"volume": row["volume"]}
         self.dissipated += dt * row["dissipation_rate"]
+        self.viscous_work += row.pop("viscous_work_step")
         row.update(step=self.state.step, time=self.state.time, dt=dt,
                    n_free_surface=info.n_free_surface,
                    pressure_iterations=info.pressure_iterations,
                    pressure_residual=info.pressure_residual,
                    viscous_iterations=info.viscous_iterations,
                    fallback_rows=info.fallback_rows, dissipated_energy=self.dissipated,
+                   viscous_work=self.viscous_work,
                    divergence_max=info.divergence_max, divergence_rms=info.divergence_rms,
                    filter_damping=info.filter_damping,
                    wall_seconds=wall)

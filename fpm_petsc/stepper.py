@@ -64,7 +64,8 @@ class StepInfo:
     filter_damping: float = 0.0  # the share of the fluid's sum |v|^2 the velocity filter took
     divergence_max: float = 0.0  # of |div v| dt over the fluid after the correction
     divergence_rms: float = 0.0
-    dissipation: np.ndarray = None  # 2 mu D : D of the owned particles (viscosity), or None
+    dissipation: float = None  # this rank's sum of (m / rho) 2 mu D : D (viscosity), or None
+    viscous_work: float = 0.0  # this rank's share of the kinetic energy the viscous step took
 
     def count(self, counts):
         for name, number in counts.items():

@@ -154,6 +154,39 @@ def test_a_column_at_rest_has_its_potential_energy(comm):
     assert row["volume"] == pytest.approx(0.38 * 0.40, rel=0.01)
 
 
+def test_a_shear_wave_loses_to_the_viscous_step_what_its_viscosity_takes(comm, tmp_path):
+    """u = U sin(k y) in the periodic box (nu = 0.01, k = 2 pi, dt = 0.01): Lap u = -k^2 u, so
+    the viscous step takes W' = 2 nu k^2 K a unit time (measured -2.8%: the WLS Laplacian at
+    h = 3.1 spacings, 20 particles a wavelength) and the dissipation integral of 2 mu D : D as
+    much (measured -7.2%: the square of the WLS gradient's -3.6%); nothing else in the step
+    takes energy but the filter (1e-4 of K a step), so K + W never rises above its first value
+    and falls by the filter's share only."""
+    import csv
+    import os
+
+    from test_periodic import BOX as PERIODIC_BOX
+
+    out = comm.bcast(str(tmp_path), root=0)
+    text = PERIODIC_BOX.format(u='"0.1*sin(2*pi*y)"', v="0.0")
+    text = text.replace("end_time = 1.0", "end_time = 0.1").replace("max_dt = 0.05",
+                                                                    "max_dt = 0.01")
+    Simulation(comm, parse(text, "shear_wave.toml"), output=out, quiet=True).run()
+    rows = None
+    if comm.rank == 0:
+        with open(os.path.join(out, "diagnostics.csv")) as f:
+            rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    rows = comm.bcast(rows, root=0)
+    first, second = rows[0], rows[1]
+    exact = 2 * 0.01 * (2 * np.pi) ** 2 * first["kinetic_energy"]
+    work = (second["viscous_work"] - first["viscous_work"]) / second["dt"]
+    dissipated = (second["dissipated_energy"] - first["dissipated_energy"]) / second["dt"]
+    assert work == pytest.approx(exact, rel=0.04)
+    assert dissipated == pytest.approx(exact, rel=0.1)
+    budget = np.array([r["kinetic_energy"] + r["viscous_work"] for r in rows])
+    assert len(rows) == 10 and rows[-1]["kinetic_energy"] < 0.95 * first["kinetic_energy"]
+    assert np.all(np.diff(budget) <= 1e-15) and budget[-1] > budget[0] * (1 - 0.002)
+
+
 def test_a_falling_drop_keeps_its_total_energy(comm, tmp_path):
     """Free fall: the potential energy taken halfway along the next move makes kinetic +
     potential constant under the step's x^{n+1} = x^n + dt v^n, v^{n+1} = v^n + dt g (at x^{n+1}

@@ -49,6 +49,7 @@ class Viscosity(Part):
         self.physics = physics
         self.laplacian_diagonal = None  # largest |L_ii| over the fluid of the last stencils
         self.dissipation = None  # this rank's share of the last step's dissipation rate
+        self.work = 0.0  # this rank's share of the kinetic energy the last viscous step took
         self.solver = KrylovSolver(comm, rtol=IMPLICIT_RTOL, options=IMPLICIT_OPTIONS,
                                    prefix=IMPLICIT_PREFIX) if implicit else None
         self.solve_info = None  # the last implicit solve's SolveInfo
@@ -87,6 +88,7 @@ class Viscosity(Part):
         ph, state, ops = self.physics, flow.state, flow.ops
         v_l = flow.viscous_velocity_l()
         dt_nu = flow.dt * self.mu / ph.rho
+        before = flow.v_star[flow.fluid].copy()
         if self.solver:
             self._implicit_step(flow, v_l, dt_nu)
         else:
@@ -97,6 +99,8 @@ class Viscosity(Part):
             flow.v_star[flow.fluid] += dt_nu * lap[flow.fluid]
         self.dissipation = dissipation_share(state, 2 * self.mu * strain_squared(ops, v_l),
                                              ph.rho)
+        self.work = viscous_work_share(state["mass"][flow.fluid], before,
+                                       flow.v_star[flow.fluid])
 
     def _implicit_step(self, flow, v_l, dt_nu):
         """v* from (I - dt nu Lap) v* = v* so far, a solve per component on one matrix (no free
@@ -116,6 +120,9 @@ class Viscosity(Part):
 
     def report(self, state, info):
         info.dissipation = self.dissipation
+        # the midpoint step's velocity takes the half step's increment twice (v^{n+1} =
+        # 2 v^{n+1/2} - v^n): twice its work, to first order in dt
+        info.viscous_work = self.work * (2.0 if self.physics.midpoint else 1.0)
         if self.solve_info:
             info.viscous_iterations = self.solve_info.iterations
 
@@ -230,3 +237,12 @@ def dissipation_share(state, density, rho):
     diagnostics row: the midpoint step's second half moves them)."""
     fluid = state["kind"] == FLUID
     return float(state["mass"][fluid] @ density[fluid]) / rho
+
+
+def viscous_work_share(mass, before, after):
+    """This rank's share of the kinetic energy the viscous step took, W = sum m_i (|v*_i|^2 -
+    |v*_i + dv_i|^2) / 2 over its fluid particles (`before` and `after` the step's v*): the
+    scheme's own viscous loss, which the energy budget total_energy + viscous_work holds the
+    rest of the step to (the dissipation integral of 2 mu D : D, a second discretisation of the
+    same loss, ran 40% ahead of it in a merging collision: docs/design-notes.md)."""
+    return 0.5 * float(mass @ ((before * before).sum(axis=1) - (after * after).sum(axis=1)))
