@@ -68,12 +68,15 @@ def facing_walls(x_local, rows, normals, velocities, walls_local, wall_normals_l
 def across_surface(x_local, rows, neighbours, fluid_local, surface_local, normal_local):
     """True for each neighbour pair (rows[k], neighbours[k]) of fluid particles that a free
     surface separates: one of them a surface particle and the other ahead of it, in the
-    60-degree cone around its outward normal, (x_j - x_i) . n_i > cos 60 |x_j - x_i|; two
-    surface particles must also face each other, each on the other's gas side ((x_j - x_i) .
-    n_i > 0 and (x_i - x_j) . n_j > 0) with normals more than 60 degrees apart (n_i . n_j <
-    cos 60): two particles along one surface are kept, where at a front or a bend the one
-    behind has the one ahead in its cone. Such a pair lies across a gas gap (two drops before
-    they touch): inside one body nothing is ahead of a surface particle."""
+    60-degree cone around its outward normal, (x_j - x_i) . n_i > cos 60 |x_j - x_i|; or two
+    surface particles that face each other, each on the other's gas side ((x_j - x_i) . n_i > 0
+    and (x_i - x_j) . n_j > 0) with normals more than 60 degrees apart (n_i . n_j < cos 60),
+    at any angle to their normals (with the cone asked of them too, pairs across a gap more
+    than 60 degrees off the normal stayed, and two approaching drops gained 0.2-0.8% of their
+    kinetic energy before contact: docs/design-notes.md). Two particles along one surface are
+    kept, where at a front or a bend the one behind has the one ahead in its cone. Such a pair
+    lies across a gas gap (two drops before they touch): inside one body nothing is ahead of a
+    surface particle."""
     apart = np.zeros(len(rows), dtype=bool)
     pairs = np.flatnonzero((surface_local[rows] | surface_local[neighbours])
                            & fluid_local[rows] & fluid_local[neighbours])
@@ -86,7 +89,7 @@ def across_surface(x_local, rows, neighbours, fluid_local, surface_local, normal
     both = surface_local[i] & surface_local[j]
     facing = (ahead_i > 0) & (ahead_j > 0) & (
         np.einsum("ij,ij->i", normal_local[i], normal_local[j]) < AHEAD)
-    apart[pairs] = in_cone & (~both | facing)
+    apart[pairs] = np.where(both, facing, in_cone)
     return apart
 
 

@@ -16,7 +16,7 @@ import pytest
 from mpi4py import MPI
 
 from fpm_petsc.geometry import FLUID, nearest_wall
-from fpm_petsc.parallel import global_all, global_max
+from fpm_petsc.parallel import global_all, global_max, global_sum
 from fpm_petsc.scene import SceneError, load, parse
 from fpm_petsc.simulation import Simulation
 from fpm_petsc.study.measures import equivalent_radius
@@ -27,6 +27,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
 import stability  # noqa: E402
 
 HARD = os.path.join(os.path.dirname(__file__), "..", "cases", "hard")
+CASES = os.path.join(os.path.dirname(__file__), "..", "cases")
 
 
 def _scene(name, **replace):
@@ -266,6 +267,31 @@ def test_drops_closer_than_h_do_not_couple_across_the_gas(comm):
     d = _rows(Simulation(comm, _scene("collision_unequal"), quiet=True), until=0.005)
     assert len(d["time"]) == 3
     assert np.abs(d["kinetic_energy"][:2] / d["kinetic_energy"][0] - 1).max() < 1e-9
+
+
+def test_facing_surfaces_are_cut_at_any_angle(comm):
+    """The paper's head-on collision (lattice drops 2 spacings apart at +-4 m/s): for the 4
+    steps before the flags say they touch, no neighbour pair joins the two drops, and the
+    kinetic energy is kept to 1e-9 (before, two surface particles across the gap more than 60
+    degrees off their normals stayed neighbours: 4 and 8 such pairs in steps 3 and 4, and the
+    kinetic energy rose 0.2% by step 5; design-notes.md, "Stencils cut across the gas")."""
+    sim = Simulation(comm, load(os.path.join(CASES, "collision_head_on.toml")), quiet=True)
+    state = sim.state
+    fluid = state["kind"] == FLUID
+
+    def kinetic():
+        return global_sum(comm, 0.5 * state["mass"][fluid] @ (state["v"][fluid] ** 2).sum(1))
+
+    first = kinetic()
+    for _ in range(4):
+        sim.stepper.step(state, sim.time_step())
+        fluid = state["kind"] == FLUID
+        view = sim.stepper.views.current(state)
+        right = view.x[:, 0] > 0.0
+        rows, idx = view.neighbours.rows(), view.neighbours.idx
+        joined = (right[rows] != right[idx]) & view.fluid_l[rows] & view.fluid_l[idx]
+        assert global_all(comm, not joined.any())
+        assert abs(kinetic() / first - 1) < 1e-9
 
 
 @pytest.mark.multirank
