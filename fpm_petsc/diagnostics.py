@@ -83,7 +83,8 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
         "angular_momentum": global_sum(comm, mass @ (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0])),
         "x_min": -largest[4], "x_max": largest[1], "y_min": -largest[5], "y_max": largest[2],
         "front_x": largest[3] if np.isfinite(largest[3]) else np.nan,
-        "volume": shape["volume"], "potential_energy": potential,
+        "volume": shape["volume"], "lone_volume": shape["lone_volume"],
+        "potential_energy": potential,
         "surface_energy": surface,
         "total_energy": kinetic + potential + surface,
         "dissipation_rate": rate, "viscous_work_step": work, "mass": total_mass,
@@ -91,11 +92,13 @@ def measure(comm, state, view, physics, gravity=None, sigma=0.0, dissipation=Non
 
 
 def geometry(comm, state, view, spacing):
-    """The column measured on the fluid's Delaunay triangles: "volume" (fluid_volume)
-    (collective)."""
+    """The column measured on the fluid's Delaunay triangles, "volume", and "lone_volume", its
+    part of the particles in no triangle (fluid_volume; not a column: the health check's
+    scattered cloud) (collective)."""
     triangles, areas = fluid_triangles(state, view, spacing)
     edges = surface_edges(state, view, triangles)
-    return {"volume": fluid_volume(comm, state, view, triangles, areas, edges, spacing)}
+    volume, lone = fluid_volume(comm, state, view, triangles, areas, edges, spacing)
+    return {"volume": volume, "lone_volume": lone}
 
 
 def _periodic_sums(x, mass, domain):
@@ -230,7 +233,7 @@ def surface_length(state, view):
 
 
 def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
-    """The fluid's volume: the area of the fluid triangles (each counted by the owner of its
+    """(the fluid's volume, its lone particles' part): the area of the fluid triangles (each counted by the owner of its
     lowest-id corner; of those with a boundary corner, the boundary_share) and the skin of half
     a spacing that the free-surface particles stand for beyond their own centres, spacing / 2
     times the free surface's length, and spacing^2 for each fluid particle in no fluid triangle
@@ -245,7 +248,9 @@ def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
     in_triangle = np.zeros(len(view.x), dtype=bool)
     in_triangle[triangles[view.fluid_l[triangles]]] = True
     lone = np.count_nonzero(view.fluid_l[:state.n] & ~in_triangle[:state.n])  # owned ones
-    return global_sum(comm, (share * areas)[lowest < state.n].sum() + skin + lone * spacing ** 2)
+    sums = global_sum(comm, np.array([(share * areas)[lowest < state.n].sum() + skin,
+                                      lone * spacing ** 2]))
+    return sums[0] + sums[1], sums[1]
 
 
 def voronoi_shares(corners, areas):

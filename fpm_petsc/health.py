@@ -18,7 +18,9 @@ class RunStopped(RuntimeError):
 class Health:
     """The checks after every step (collective): non-finite diagnostics, the parts' own checks
     (a particle that escaped every wall), a closed fluid whose volume fell below half its first
-    value (the cloud scattered), a pressure solve that did not converge, and a dt below the
+    value (the cloud scattered; the particles in no triangle, which count a spacing squared
+    each, left out: a cloud scattered into lone particles kept 57% of it and ran on at 1,000
+    m/s), a pressure solve that did not converge, and a dt below the
     scene's min_dt."""
 
     def __init__(self, comm, parts, min_dt, initial_volume=None):
@@ -45,8 +47,9 @@ class Health:
                 raise RunStopped(f"{reason} {at}")
         if self.initial_volume is None:
             self.initial_volume = row["volume"]
-        if self.closed and row["volume"] < VOLUME_COLLAPSE * self.initial_volume:
-            share = 100 * row["volume"] / self.initial_volume
+        connected = row["volume"] - row.get("lone_volume", 0.0)  # the triangles' and skin's
+        if self.closed and connected < VOLUME_COLLAPSE * self.initial_volume:
+            share = 100 * connected / self.initial_volume
             raise RunStopped(f"the fluid volume fell to {share:.0f}% of its first value {at} "
                              f"(the particles scattered); {culprit(self.comm, state)}")
         if not info.pressure_converged:

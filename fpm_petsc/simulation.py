@@ -146,7 +146,7 @@ class Simulation:
                       viscous_work=info.viscous_work,
                       held=None if self._geometry_due() else self.geometry,
                       **self._energy_terms)
-        self.geometry = {"volume": row["volume"]}
+        self.geometry = {"volume": row["volume"], "lone_volume": row["lone_volume"]}
         self.dissipated += dt * row["dissipation_rate"]
         self.viscous_work += row.pop("viscous_work_step")
         row.update(step=self.state.step, time=self.state.time, dt=dt,

@@ -298,20 +298,20 @@ def momentum_checks(scene, d, snaps):
 
 
 def energy_checks(scene, d):
-    """E = K + U + S never above E_0 by more than 1% of E_0; nor E + W (W the kinetic energy
-    the viscous steps took, viscous_work), since viscosity and impacts only take energy away;
-    an inviscid flow keeps E within 1% of its value at the start of each stretch between
-    impacts. E + D (D the dissipation integral of 2 mu D : D) is reported, not judged: a
-    second discretisation of the viscous loss, 40% ahead of W in a merging collision
-    (docs/design-notes.md, "A collision's energy budget")."""
-    e, budget = d["total_energy"], d["total_energy"] + d["viscous_work"]
+    """E = K + U + S never above E_0 by more than 1% of E_0; nor E + D (D the dissipation
+    integral of 2 mu D : D), since viscosity and impacts only take energy away; an inviscid flow
+    keeps E within 1% of its value at the start of each stretch between impacts. E + W (W the
+    kinetic energy the viscous steps took, viscous_work) is reported, not judged: the two
+    measures of the viscous loss differ by 5-7% of E_0 in the hard cases, D 40% ahead of W in a
+    merging collision, W ahead of D where the viscous normal stress works through the surface
+    pressure (docs/design-notes.md, "The viscous step's own loss")."""
+    e, budget = d["total_energy"], d["total_energy"] + d["dissipated_energy"]
     e0 = e[0]
     volume = 100 * (d["volume"] / d["volume"][0] - 1)  # the masses are the measured volumes
     scale = abs(e0) if e0 != 0 else float(np.max(d["kinetic_energy"]))
     checks = []
-    for label, series, judged in (("total energy E", e, True), ("E + viscous work", budget, True),
-                                  ("E + dissipated",
-                                   e + d["dissipated_energy"], False)):
+    for label, series, judged in (("total energy E", e, True), ("E + dissipated", budget, True),
+                                  ("E + viscous work", e + d["viscous_work"], False)):
         rise = series - series[0]
         k = int(np.argmax(rise))
         checks.append((f"{label}: largest rise / E_0", f"{_pct(rise[k] / scale)} at "
@@ -444,12 +444,12 @@ def onset(scene, d, snaps, summary, checks):
     change = np.abs(d["volume"] / d["volume"][0] - 1)
     e = d["total_energy"]
     scale = abs(e[0]) if e[0] != 0 else float(np.max(d["kinetic_energy"]))
-    budget = e + d["viscous_work"]
+    budget = e + d["dissipated_energy"]
     for label, series, limit in (
             ("volume change above 2%", change, VOLUME),
             ("E above E_0 by 1%", (e - e[0]) / scale, ENERGY),
-            ("E + W above E_0 + W_0 by 1%", (budget - budget[0]) / scale, ENERGY),
-            ("E + W above E_0 + W_0 by 0.1%", (budget - budget[0]) / scale, 0.1 * ENERGY)):
+            ("E + D above E_0 + D_0 by 1%", (budget - budget[0]) / scale, ENERGY),
+            ("E + D above E_0 + D_0 by 0.1%", (budget - budget[0]) / scale, 0.1 * ENERGY)):
         above = np.flatnonzero(series > limit)
         if len(above):
             crossings.append((label, int(above[0])))
@@ -599,12 +599,11 @@ CHECKS_TEXT = """\
   momentum**: the largest `|L - L_0|` below 2% of `L_ref = max(|L_0|, P_ref R)`, `R = sqrt(V_0 /
   pi)`.
 - **energy**: the total energy `E = K + U + S` (kinetic, potential with zero at y = 0, surface)
-  never above `E_0` by more than 1% of `E_0`; the same for `E + W` with `W` the kinetic energy
-  the viscous steps took (`viscous_work`: viscosity and impacts only take energy away, so the
-  rest of the step must not add any). `E + D`, with `D` the dissipation integral of `2 mu D : D`
-  (`dissipated_energy`), is reported, not judged: a second discretisation of the viscous loss,
-  which ran 40% ahead of `W` in a merging collision (design-notes.md, "A collision's energy
-  budget"). An inviscid flow keeps `E` within 1% of
+  never above `E_0` by more than 1% of `E_0`; the same for `E + D` with `D` the dissipated
+  energy, the integral of `2 mu D : D` (viscosity and impacts only take energy away). `E + W`,
+  with `W` the kinetic energy the viscous steps took (`viscous_work`), is reported, not judged:
+  the two measures of the viscous loss differ by 5-7% of `E_0` in the hard cases, each way
+  (design-notes.md, "The viscous step's own loss"). An inviscid flow keeps `E` within 1% of
   its value at the start of each stretch between impacts (the blocks: the impact window of
   `block_impact`, from the time the faces are h apart to as long after the contact; the
   inviscid dam break: from the first row whose front is within h + a spacing of the far wall).

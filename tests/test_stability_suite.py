@@ -128,17 +128,16 @@ def test_energy_and_momentum_checks_see_a_rise_and_a_drift():
          "viscous_work": 0 * t, "kinetic_energy": 10 + 0 * t, "volume": np.pi + 0 * t,
          "momentum_x": 4.0 + 0.0 * t, "momentum_y": 0.05 * t, "angular_momentum": 0 * t}
     energy = {w.split(":")[0]: ok for w, _, _, ok in stability.energy_checks(scene, d)}
-    assert energy == {"total energy E": False, "E + viscous work": False,  # +2% > 1%
-                      "E + dissipated": True}  # reported, not judged
+    assert energy == {"total energy E": False, "E + dissipated": False,  # +2% > 1%
+                      "E + viscous work": True}  # reported, not judged
     d["total_energy"] = 10 - 0.2 * t
-    d["viscous_work"] = 0.15 * t
-    d["dissipated_energy"] = 0.35 * t  # E + D +1.5%: reported only
+    d["dissipated_energy"] = 0.15 * t
+    d["viscous_work"] = 0.35 * t  # E + W +1.5%: reported only
     energy = {w.split(":")[0]: ok for w, _, _, ok in stability.energy_checks(scene, d)}
-    assert energy == {"total energy E": True, "E + viscous work": True,
-                      "E + dissipated": True}
-    d["viscous_work"] = 0.35 * t  # the viscous step took 0.35 where E fell 0.2: +1.5%
+    assert energy == {"total energy E": True, "E + dissipated": True, "E + viscous work": True}
+    d["dissipated_energy"] = 0.35 * t  # the dissipation 0.35 where E fell 0.2: +1.5%
     energy = {w.split(":")[0]: ok for w, _, _, ok in stability.energy_checks(scene, d)}
-    assert not energy["E + viscous work"]
+    assert not energy["E + dissipated"]
     # P_ref from K_max = 10, M = pi: sqrt(M K / 2) = 3.96; a drift of 0.05 is 1.26% of it
     (_, _, _, momentum), (_, _, _, angular) = stability.momentum_checks(scene, d, [])
     assert not momentum and angular
