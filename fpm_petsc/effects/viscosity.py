@@ -242,7 +242,8 @@ def dissipation_share(state, density, rho):
 def viscous_work_share(mass, before, after):
     """This rank's share of the kinetic energy the viscous step took, W = sum m_i (|v*_i|^2 -
     |v*_i + dv_i|^2) / 2 over its fluid particles (`before` and `after` the step's v*): the
-    scheme's own viscous loss, which the energy budget total_energy + viscous_work holds the
-    rest of the step to (the dissipation integral of 2 mu D : D, a second discretisation of the
-    same loss, ran 40% ahead of it in a merging collision: docs/design-notes.md)."""
+    scheme's own viscous loss, so that total_energy + viscous_work shows what the rest of the
+    step adds or takes (the dissipation integral of 2 mu D : D, a second discretisation of the
+    same loss, ran 40% ahead of it in a merging collision; at a free surface the viscous normal
+    stress also works through the pressure, which W does not see: docs/design-notes.md)."""
     return 0.5 * float(mass @ ((before * before).sum(axis=1) - (after * after).sum(axis=1)))
