@@ -233,10 +233,10 @@ def surface_length(state, view):
 
 
 def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
-    """(the fluid's volume, its lone particles' part): the area of the fluid triangles (each counted by the owner of its
-    lowest-id corner; of those with a boundary corner, the boundary_share) and the skin of half
-    a spacing that the free-surface particles stand for beyond their own centres, spacing / 2
-    times the free surface's length, and spacing^2 for each fluid particle in no fluid triangle
+    """(the fluid's volume, its lone particles' part): the area of the fluid triangles (each
+    counted by the owner of its lowest-id corner; of those with a boundary corner, the
+    boundary_share) and the skin of half a spacing that the free-surface particles stand for
+    beyond their own centres, spacing / 2 times the free surface's length, and spacing^2 for each fluid particle in no fluid triangle
     (a droplet of one particle, a filament one particle thick: 68 of the 1,621 particles of
     the rotating square's arms at omega t = 8 counted nothing before) (collective). Without the
     skin, two surfaces that meet added the width of the gap between them at once (3.4% of two
@@ -315,12 +315,9 @@ class Invariants:
             row["momentum_x"] - f["momentum_x"], row["momentum_y"] - f["momentum_y"])))
         w["angular_momentum_change"] = max(w["angular_momentum_change"],
                                            abs(row["angular_momentum"] - f["angular_momentum"]))
-        budget = row["total_energy"] + row["dissipated_energy"]
-        w["energy_rise"] = max(w["energy_rise"], budget - f["total_energy"]
-                               - f["dissipated_energy"])
-        w["work_energy_rise"] = max(w["work_energy_rise"], row["total_energy"]
-                                    + row["viscous_work"] - f["total_energy"]
-                                    - f["viscous_work"])
+        for rise, loss in (("energy_rise", "dissipated_energy"),
+                           ("work_energy_rise", "viscous_work")):
+            w[rise] = max(w[rise], row["total_energy"] + row[loss] - f["total_energy"] - f[loss])
         self.smallest_dt = min(self.smallest_dt, row["dt"])
 
     def summary(self):

@@ -47,7 +47,7 @@ class Health:
                 raise RunStopped(f"{reason} {at}")
         if self.initial_volume is None:
             self.initial_volume = row["volume"]
-        connected = row["volume"] - row.get("lone_volume", 0.0)  # the triangles' and skin's
+        connected = row["volume"] - row["lone_volume"]  # the triangles' and skin's
         if self.closed and connected < VOLUME_COLLAPSE * self.initial_volume:
             share = 100 * connected / self.initial_volume
             raise RunStopped(f"the fluid volume fell to {share:.0f}% of its first value {at} "

@@ -88,7 +88,7 @@ class Viscosity(Part):
         ph, state, ops = self.physics, flow.state, flow.ops
         v_l = flow.viscous_velocity_l()
         dt_nu = flow.dt * self.mu / ph.rho
-        before = flow.v_star[flow.fluid].copy()
+        before = flow.v_star[flow.fluid]  # a copy (a mask's selection)
         if self.solver:
             self._implicit_step(flow, v_l, dt_nu)
         else:
