@@ -2,7 +2,9 @@
 
 The CPU seconds (time.process_time: this process's user + system time, all its threads) are
 what a benchmark on a shared machine compares: other processes inflate the wall seconds, not
-these. A benchmark may also count, per stage, what meters read (parallel.traffic's counts) and
+these. They are read only where a benchmark asks (`cpu = True`): a run has no use for them,
+and a reading is a system call (5-11 us here against 0.1 us for the wall clock, 26 of them a
+step). A benchmark may also count, per stage, what meters read (parallel.traffic's counts) and
 what PETSc's log saw (its messages, their bytes, its reductions)."""
 import time
 
@@ -15,13 +17,14 @@ from .parallel import largest_per_name
 
 class StageTimers:
     """`with timers("pressure"): ...` adds the block's wall seconds (this rank's) to its stage in
-    `seconds`, and its CPU seconds to `cpu_seconds`; with a `meter` (a callable returning an
+    `seconds`, and with `cpu` its CPU seconds to `cpu_seconds`; with a `meter` (a callable returning an
     array of counts so far), the counts' growth over the block to `counted`."""
 
     def __init__(self):
         self.seconds = {}
         self.cpu_seconds = {}
         self.counted = {}
+        self.cpu = False
         self.meter = None
         self._petsc = {}
         self._petsc_base = {}
@@ -73,14 +76,15 @@ class _Stage:
         event.begin()
         self.counts_start = self.timers.meter() if self.timers.meter else None
         self.start = time.perf_counter()
-        self.cpu_start = time.process_time()
+        self.cpu_start = time.process_time() if self.timers.cpu else None
 
     def __exit__(self, *exc):
         timers = self.timers
         timers.seconds[self.name] = timers.seconds.get(self.name, 0.0) \
             + time.perf_counter() - self.start
-        timers.cpu_seconds[self.name] = timers.cpu_seconds.get(self.name, 0.0) \
-            + time.process_time() - self.cpu_start
+        if self.cpu_start is not None:
+            timers.cpu_seconds[self.name] = timers.cpu_seconds.get(self.name, 0.0) \
+                + time.process_time() - self.cpu_start
         if self.counts_start is not None:
             timers.counted[self.name] = timers.counted.get(self.name, 0.0) \
                 + timers.meter() - self.counts_start

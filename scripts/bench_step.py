@@ -112,6 +112,7 @@ def worker(args):
     for _ in range(args.warmup):
         loop_step(sim)
     sim.timers.reset()
+    sim.timers.cpu = True
     iterations, setups = [], []
     comm.Barrier()
     wall0, cpu0 = time.perf_counter(), time.process_time()

@@ -88,7 +88,7 @@ def worker(args):
     for _ in range(args.warmup):
         loop_step(sim)
     sim.timers.reset()
-    sim.timers.meter = comm.read
+    sim.timers.cpu, sim.timers.meter = True, comm.read
     iterations, candidates[:] = [], []
     world.Barrier()
     wall0, cpu0 = time.perf_counter(), time.process_time()

@@ -68,3 +68,22 @@ def test_timers_count_per_stage(comm):
     assert counted["norms"].tolist()[:2] == [1, 0] and counted["quiet"].tolist() == [0, 0, 0]
     assert petsc["norms"][2] == (3 if comm.size > 1 else 0)  # reductions
     assert petsc["quiet"].tolist() == [0, 0, 0]
+
+
+def test_timers_read_the_cpu_clock_only_when_asked(comm, monkeypatch):
+    """A run's timers read the wall clock alone (a CPU-clock reading cost 0.6 ms on a loaded
+    machine); a benchmark's (cpu = True) add each stage's CPU seconds too."""
+    import fpm_petsc.timers as timers_module
+
+    readings = []
+    real = timers_module.time.process_time
+    monkeypatch.setattr(timers_module.time, "process_time",
+                        lambda: readings.append(1) or real())
+    timers = StageTimers()
+    with timers("work"):
+        sum(range(10000))
+    assert readings == [] and timers.cpu_seconds == {} and timers.seconds["work"] > 0
+    timers.cpu = True
+    with timers("work"):
+        sum(range(10000))
+    assert len(readings) == 2 and timers.cpu_seconds["work"] >= 0
