@@ -59,12 +59,29 @@ class Neighbours:
         distance[rows[first]] = np.sqrt(d2[first])
         return neighbour, distance
 
+    def weights(self, x_local, h, alpha, backend="compiled"):
+        """The WLS weight of every entry for the positions x_local (the kernels'
+        neighbour_weights), computed once per positions array, h and alpha: the derivative,
+        Poisson and fit kernels of a step share it (the exp was 0.3 us of each kernel's 1-2.4
+        us a row)."""
+        cache = self.__dict__.setdefault("_weights", [])
+        for x, key, w in cache:
+            if x is x_local and key == (h, alpha):
+                return w
+        w = kernels(backend).neighbour_weights(x_local, self.ptr, self.idx, self.n_rows,
+                                               float(h), float(alpha))
+        cache.append((x_local, (h, alpha), w))
+        return w
+
     def subset(self, keep):
-        """The lists with only the entries where `keep` (a mask over idx) is True."""
+        """The lists with only the entries where `keep` (a mask over idx) is True (with the
+        weights computed so far)."""
         rows = self.rows()[keep]
         ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=self.n_rows))])
         kept = Neighbours(ptr=ptr.astype(self.ptr.dtype), idx=self.idx[keep], radius=self.radius)
         kept.__dict__["_rows"] = rows  # rows()'s cache: the entries' rows are these
+        kept.__dict__["_weights"] = [(x, key, w[keep]) for x, key, w in
+                                     self.__dict__.get("_weights", [])]
         return kept
 
 

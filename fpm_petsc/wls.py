@@ -72,9 +72,10 @@ def derivative_stencils(x_local, neighbours, h, alpha=DEFAULT_ALPHA, ids=None,
     (e.g. collinear neighbours)."""
     x_local = np.ascontiguousarray(x_local, dtype=np.float64)
     dim = x_local.shape[1]
+    weights = neighbours.weights(x_local, h, alpha, backend)
     data, min_eig = kernels(backend).wls_derivatives(
         x_local, neighbours.ptr, neighbours.idx, neighbours.n_rows, float(h), float(alpha),
-        float(eig_floor), bool(all_second))
+        float(eig_floor), bool(all_second), weights=weights)
     _check_neighbourhoods(x_local, neighbours, min_eig, eig_floor, ids, dim, checked)
     n = neighbours.n_rows
     if len(x_local) >= 2 ** 31 - 1:
@@ -97,7 +98,8 @@ def stencil_quality(x_local, neighbours, h, alpha=DEFAULT_ALPHA, backend="compil
     normalised moment matrix, sum_j w_j m_j m_j^T / sum_j w_j), without the operators."""
     x_local = np.ascontiguousarray(x_local, dtype=np.float64)
     return kernels(backend).wls_quality(x_local, neighbours.ptr, neighbours.idx,
-                                        neighbours.n_rows, float(h), float(alpha))
+                                        neighbours.n_rows, float(h), float(alpha),
+                                        weights=neighbours.weights(x_local, h, alpha, backend))
 
 
 def _check_neighbourhoods(x, neighbours, min_eig, eig_floor, ids, dim, checked):
@@ -151,7 +153,8 @@ def poisson_rows(x_local, neighbours, h, row_kind, normal, alpha=DEFAULT_ALPHA,
     n = neighbours.n_rows
     row_kind = np.asarray(row_kind, dtype=np.int8)
     coef, c_lap, c_neu = kernels(backend).wls_poisson(
-        x_local, neighbours.ptr, neighbours.idx, n, float(h), float(alpha), normal, row_kind)
+        x_local, neighbours.ptr, neighbours.idx, n, float(h), float(alpha), normal, row_kind,
+        weights=neighbours.weights(x_local, h, alpha, backend))
     coupling = sp.csr_matrix((coef, neighbours.idx, neighbours.ptr), shape=(n, len(x_local)))
     return PoissonRows(coupling=coupling, c_lap=c_lap, c_neu=c_neu, row_kind=row_kind, h=float(h))
 

@@ -16,10 +16,14 @@ cdef extern from "fpm_kernels.h":
                           const double *query, double radius, int64_t *ptr, int64_t **idx) nogil
     void fpm_free(void *p) nogil
     int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                            const int64_t *idx, double h, double alpha, double eig_floor,
-                            int all_second, double *const *data, double *min_eig) nogil
+                            const int64_t *idx, const double *weights, double h, double alpha,
+                            double eig_floor, int all_second, double *const *data,
+                            double *min_eig) nogil
     int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                        const int64_t *idx, double h, double alpha, double *min_eig) nogil
+                        const int64_t *idx, const double *weights, double h, double alpha,
+                        double *min_eig) nogil
+    void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                               const int64_t *idx, double h, double alpha, double *w) nogil
     int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x,
                          const int64_t *ptr, const int64_t *idx, const int8_t *role,
                          const double *normal, double radius, double wall_margin,
@@ -29,8 +33,9 @@ cdef extern from "fpm_kernels.h":
     double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
                          const double *coef, const double *rhs, double omega, double *p) nogil
     int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                        const int64_t *idx, double h, double alpha, const double *normal,
-                        const int8_t *row_kind, double *coef, double *c_lap, double *c_neu) nogil
+                        const int64_t *idx, const double *weights, double h, double alpha,
+                        const double *normal, const int8_t *row_kind, double *coef,
+                        double *c_lap, double *c_neu) nogil
     int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
                        const double *coef, const int64_t *local_to_global, int64_t row_offset,
                        int32_t *out_ptr, int32_t *out_cols, double *out_vals) nogil
@@ -111,14 +116,40 @@ def _csr(ptr, idx, Py_ssize_t n_rows, Py_ssize_t n_points):
     return ptr, idx
 
 
+cdef const double *_given(weights, Py_ssize_t nnz) except? NULL:
+    """The pointer to the neighbour weights (fpm_neighbour_weights' layout) or NULL for none."""
+    if weights is None or nnz == 0:
+        return NULL
+    cdef double[::1] w = weights
+    if w.shape[0] != nnz:
+        raise ValueError("neighbour weights do not match the neighbour lists")
+    return &w[0]
+
+
+def neighbour_weights(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha):
+    """The WLS weight exp(-alpha |x_j - x_i|^2 / h^2) (0 beyond h) of every neighbour entry."""
+    cdef double[:, ::1] x = _points(points)
+    ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
+    w = np.zeros(idx.shape[0], dtype=np.float64)
+    if idx.shape[0] == 0:
+        return w
+    cdef int64_t[::1] p = ptr
+    cdef int64_t[::1] j = idx
+    cdef double[::1] out = w
+    with nogil:
+        fpm_neighbour_weights(<int>x.shape[1], n_rows, &x[0, 0], &p[0], &j[0], h, alpha, &out[0])
+    return w
+
+
 def wls_derivatives(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha,
-                    double eig_floor, bint all_second=False):
+                    double eig_floor, bint all_second=False, weights=None):
     """(data, min_eig): the WLS derivative operators as CSR data, n_ops arrays of nnz + n_rows, each
     row's neighbours then its diagonal (see fpm_kernels.h), and each row's smallest eigenvalue
     of the normalised moment matrix. Operators: gradient components, then the Laplacian or
-    (all_second) each second derivative."""
+    (all_second) each second derivative. `weights`: neighbour_weights' of these lists, or None."""
     cdef double[:, ::1] x = _points(points)
     ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
+    cdef const double *given = _given(weights, idx.shape[0])
     cdef int dim = <int>x.shape[1]
     n_ops = (5 if dim == 2 else 9) if all_second else dim + 1
     data = [np.zeros(idx.shape[0] + n_rows, dtype=np.float64) for _ in range(n_ops)]
@@ -135,17 +166,18 @@ def wls_derivatives(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha,
     cdef double[::1] e = min_eig
     cdef int err
     with nogil:
-        err = fpm_wls_derivatives(dim, n_rows, &x[0, 0], &p[0], &j[0], h, alpha, eig_floor,
-                                  all_second, outputs, &e[0])
+        err = fpm_wls_derivatives(dim, n_rows, &x[0, 0], &p[0], &j[0], given, h, alpha,
+                                  eig_floor, all_second, outputs, &e[0])
     _check(err)
     return data, min_eig
 
 
-def wls_quality(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha):
+def wls_quality(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, weights=None):
     """Each row's smallest eigenvalue of the normalised moment matrix: the min_eig of
     wls_derivatives, without the operators."""
     cdef double[:, ::1] x = _points(points)
     ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
+    cdef const double *given = _given(weights, idx.shape[0])
     min_eig = np.zeros(n_rows, dtype=np.float64)
     if n_rows == 0:
         return min_eig
@@ -154,7 +186,8 @@ def wls_quality(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha):
     cdef double[::1] e = min_eig
     cdef int err
     with nogil:
-        err = fpm_wls_quality(<int>x.shape[1], n_rows, &x[0, 0], &p[0], &j[0], h, alpha, &e[0])
+        err = fpm_wls_quality(<int>x.shape[1], n_rows, &x[0, 0], &p[0], &j[0], given, h, alpha,
+                              &e[0])
     _check(err)
     return min_eig
 
@@ -174,11 +207,13 @@ def operator_pattern(ptr, idx, Py_ssize_t n_rows):
     return cols
 
 
-def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, normal, row_kind):
+def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, normal, row_kind,
+                weights=None):
     """(coef, c_lap, c_neu): the WLS Poisson rows, p_i = sum coef p_j + c_lap h^2 f
     + c_neu h g."""
     cdef double[:, ::1] x = _points(points)
     ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
+    cdef const double *given = _given(weights, idx.shape[0])
     cdef int dim = <int>x.shape[1]
     normal_a = np.ascontiguousarray(normal, dtype=np.float64).reshape(n_rows, dim)
     kind_a = np.ascontiguousarray(row_kind, dtype=np.int8).reshape(n_rows)
@@ -196,7 +231,7 @@ def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, nor
     cdef double[::1] cn = c_neu
     cdef int err
     with nogil:
-        err = fpm_wls_poisson(dim, n_rows, &x[0, 0], &p[0], &j[0], h, alpha, &nrm[0, 0],
+        err = fpm_wls_poisson(dim, n_rows, &x[0, 0], &p[0], &j[0], given, h, alpha, &nrm[0, 0],
                               &kind[0], &c[0], &cl[0], &cn[0])
     _check(err)
     return coef, c_lap, c_neu

@@ -339,6 +339,21 @@ static double offset_weight(int dim, const double *x, int64_t i, int64_t j, doub
     return r2 <= 1.0 ? exp(-alpha * r2) : 0.0;
 }
 
+/* The scaled offset alone, for a weight given (fpm_neighbour_weights). */
+static void offset(int dim, const double *x, int64_t i, int64_t j, double inv_h, double *d) {
+    for (int a = 0; a < dim; ++a) d[a] = (x[j * dim + a] - x[i * dim + a]) * inv_h;
+}
+
+void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                           const int64_t *idx, double h, double alpha, double *w) {
+    const double inv_h = 1.0 / h;
+    for (int64_t i = 0; i < n_rows; ++i)
+        for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) {
+            double d[3];
+            w[k] = offset_weight(dim, x, i, idx[k], inv_h, alpha, d);
+        }
+}
+
 /* Per-row scratch: the monomials of a row's neighbours and the monomials times the weights,
  * by column (monomial p of neighbour k at [p * cap + k]), so that the moment sums and the
  * output coefficients are dot products and updates over contiguous k. */
@@ -370,18 +385,21 @@ static void scratch_free(Scratch *s) { free(s->m); free(s->wm); }
 
 /* The moment matrix a = sum_k w_k m_k m_k^T of row i (full, symmetric; nu x nu), with m_k the
  * monomials of neighbour k's scaled offset, after a leading 1 where `value` is set (the fitted
- * value as an unknown); the monomials and weighted monomials kept in s. Returns sum_k w_k.
+ * value as an unknown); the monomials and weighted monomials kept in s. The weights are
+ * `given` (the row's entries of fpm_neighbour_weights) or computed. Returns sum_k w_k.
  * Inlined with constant sizes, so that the accumulation stays in registers. */
 FPM_INLINE double accumulate_moments(const int dim, const int nu, const int value,
                                      const double *x, int64_t i, const int64_t *nbrs,
-                                     int64_t nk, double inv_h, double alpha, Scratch *s,
-                                     double *a) {
+                                     const double *given, int64_t nk, double inv_h,
+                                     double alpha, Scratch *s, double *a) {
     const int64_t cap = s->cap;
     double wsum = 0.0;
     double acc[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS] = {0}; /* the upper triangle, by rows */
     for (int64_t k = 0; k < nk; ++k) {
         double d[3], m[FPM_MAX_UNKNOWNS];
-        const double w = offset_weight(dim, x, i, nbrs[k], inv_h, alpha, d);
+        double w;
+        if (given) { offset(dim, x, i, nbrs[k], inv_h, d); w = given[k]; }
+        else w = offset_weight(dim, x, i, nbrs[k], inv_h, alpha, d);
         m[0] = 1.0;
         monomials(dim, d, m + value);
         for (int p = 0, t = 0; p < nu; ++p) {
@@ -400,10 +418,11 @@ FPM_INLINE double accumulate_moments(const int dim, const int nu, const int valu
 /* The moment matrix of the derivative fit (no value unknown), normalised by sum_k w_k (where
  * that is not 0); returns sum_k w_k. */
 static double moment_matrix(int dim, int nm, const double *x, int64_t i, const int64_t *nbrs,
-                            int64_t nk, double inv_h, double alpha, Scratch *s, double *a) {
+                            const double *given, int64_t nk, double inv_h, double alpha,
+                            Scratch *s, double *a) {
     const double wsum = dim == 2
-        ? accumulate_moments(2, 5, 0, x, i, nbrs, nk, inv_h, alpha, s, a)
-        : accumulate_moments(3, 9, 0, x, i, nbrs, nk, inv_h, alpha, s, a);
+        ? accumulate_moments(2, 5, 0, x, i, nbrs, given, nk, inv_h, alpha, s, a)
+        : accumulate_moments(3, 9, 0, x, i, nbrs, given, nk, inv_h, alpha, s, a);
     if (wsum > 0.0)
         for (int p = 0; p < nm * nm; ++p) a[p] /= wsum;
     return wsum;
@@ -431,8 +450,9 @@ static void eigen_range(int nm, const double *a, double *emin, double *emax) {
 }
 
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                        const int64_t *idx, double h, double alpha, double eig_floor,
-                        int all_second, double *const *data, double *min_eig) {
+                        const int64_t *idx, const double *weights, double h, double alpha,
+                        double eig_floor, int all_second, double *const *data,
+                        double *min_eig) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nm = dim == 2 ? 5 : 9;
     const int n_ops = all_second ? nm : dim + 1;
@@ -452,7 +472,8 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
         const int64_t k0 = ptr[i], nk = ptr[i + 1] - ptr[i];
         if (scratch_reserve(&s, nk)) return FPM_ERR_NOMEM;
         double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
-        const double wsum = moment_matrix(dim, nm, x, i, idx + k0, nk, inv_h, alpha, &s, a);
+        const double wsum = moment_matrix(dim, nm, x, i, idx + k0, weights ? weights + k0 : NULL,
+                                          nk, inv_h, alpha, &s, a);
         double emin = 0.0, emax = 0.0;
         if (wsum > 0.0) eigen_range(nm, a, &emin, &emax);
         min_eig[i] = emin;
@@ -497,7 +518,8 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
 }
 
 int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                    const int64_t *idx, double h, double alpha, double *min_eig) {
+                    const int64_t *idx, const double *weights, double h, double alpha,
+                    double *min_eig) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nm = dim == 2 ? 5 : 9;
     Scratch s = {0, NULL, NULL};
@@ -506,7 +528,8 @@ int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr
         if (scratch_reserve(&s, nk)) return FPM_ERR_NOMEM;
         double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS], emax = 0.0;
         min_eig[i] = 0.0;
-        if (moment_matrix(dim, nm, x, i, idx + ptr[i], nk, 1.0 / h, alpha, &s, a) > 0.0)
+        if (moment_matrix(dim, nm, x, i, idx + ptr[i], weights ? weights + ptr[i] : NULL, nk,
+                          1.0 / h, alpha, &s, a) > 0.0)
             eigen_range(nm, a, &min_eig[i], &emax);
     }
     scratch_free(&s);
@@ -522,8 +545,9 @@ void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx
 }
 
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                    const int64_t *idx, double h, double alpha, const double *normal,
-                    const int8_t *row_kind, double *coef, double *c_lap, double *c_neu) {
+                    const int64_t *idx, const double *weights, double h, double alpha,
+                    const double *normal, const int8_t *row_kind, double *coef, double *c_lap,
+                    double *c_neu) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nu = dim == 2 ? 6 : 10; /* value + derivatives */
     const double inv_h = 1.0 / h;
@@ -539,8 +563,9 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
         if (scratch_reserve(&s, nk)) return FPM_ERR_NOMEM;
         double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
         double inv[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
-        if (dim == 2) accumulate_moments(2, 6, 1, x, i, idx + k0, nk, inv_h, alpha, &s, a);
-        else accumulate_moments(3, 10, 1, x, i, idx + k0, nk, inv_h, alpha, &s, a);
+        const double *given = weights ? weights + k0 : NULL;
+        if (dim == 2) accumulate_moments(2, 6, 1, x, i, idx + k0, given, nk, inv_h, alpha, &s, a);
+        else accumulate_moments(3, 10, 1, x, i, idx + k0, given, nk, inv_h, alpha, &s, a);
         /* Laplacian row: the second-derivative unknowns on the diagonal of the Hessian. */
         double lap[FPM_MAX_UNKNOWNS] = {0};
         if (row_kind[i] == 3) { /* a plain fit: no constraint row */ }

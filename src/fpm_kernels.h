@@ -39,12 +39,21 @@ void fpm_free(void *p);
  * A / sum_j w_j (the neighbourhood's quality; 0 for collinear neighbours); rows whose min_eig is
  * not above eig_floor get zero coefficients. */
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                        const int64_t *idx, double h, double alpha, double eig_floor,
-                        int all_second, double *const *data, double *min_eig);
+                        const int64_t *idx, const double *weights, double h, double alpha,
+                        double eig_floor, int all_second, double *const *data,
+                        double *min_eig);
 
 /* min_eig of fpm_wls_derivatives alone (the neighbourhoods' quality), no operators. */
 int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                    const int64_t *idx, double h, double alpha, double *min_eig);
+                    const int64_t *idx, const double *weights, double h, double alpha,
+                    double *min_eig);
+
+/* The weight w = exp(-alpha |d|^2) (0 beyond |d| = 1) of every neighbour entry k, d = (x_j -
+ * x_i) / h: the WLS kernels' own, computed once for the kernels that share a neighbour list
+ * (their `weights` argument; NULL: each computes them). The exp was 0.3 us of a row's 1.0-2.4 us
+ * at 27 neighbours. */
+void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
+                           const int64_t *idx, double h, double alpha, double *w);
 
 /* The column indices of the derivative operators' CSR layout (each row's neighbours, then the
  * row itself): cols[k + i] = idx[k], cols[ptr[i + 1] + i] = i. */
@@ -59,8 +68,9 @@ void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx
  * row_kind == 3 have no constraint row: coef is then the plain quadratic fit's centre value
  * from the neighbours alone (c_lap = c_neu = 0). */
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                    const int64_t *idx, double h, double alpha, const double *normal,
-                    const int8_t *row_kind, double *coef, double *c_lap, double *c_neu);
+                    const int64_t *idx, const double *weights, double h, double alpha,
+                    const double *normal, const int8_t *row_kind, double *coef, double *c_lap,
+                    double *c_neu);
 
 /* One Gauss-Seidel (SOR) sweep of p = C p + d over the rows in order: each row takes the newest
  * values, p_i += omega (sum_k coef[k] p[idx[k]] + rhs[i] - p_i) for k in ptr[i]..ptr[i+1]

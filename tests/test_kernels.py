@@ -96,6 +96,44 @@ def test_compiled_poisson_rows_match_reference():
     assert np.all(c[1][kind == FIT] == 0) and np.all(c[2][kind == FIT] == 0)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_given_neighbour_weights_change_no_bit_of_the_stencils(dim):
+    """The weights computed once (neighbour_weights, the twin's to round-off) give the WLS
+    kernels exactly what they compute themselves; Neighbours keeps them per positions and hands
+    them to its subsets."""
+    from fpm_petsc.neighbours import find_neighbours
+
+    h = 0.12 if dim == 2 else 0.3
+    x = _with_degenerate_rows(_cloud(dim), h)
+    nbrs = find_neighbours(x, len(x), h)
+    ptr, idx, n = nbrs.ptr, nbrs.idx, len(x)
+    w = compiled.neighbour_weights(x, ptr, idx, n, h, 6.0)
+    np.testing.assert_allclose(w, reference.neighbour_weights(x, ptr, idx, n, h, 6.0),
+                               rtol=1e-14, atol=0)
+    assert w.min() > 0 and w.max() <= 1
+    for plain, given in [(compiled.wls_derivatives(x, ptr, idx, n, h, 6.0, 1e-7),
+                          compiled.wls_derivatives(x, ptr, idx, n, h, 6.0, 1e-7, weights=w)),
+                         ((compiled.wls_quality(x, ptr, idx, n, h, 6.0),),
+                          (compiled.wls_quality(x, ptr, idx, n, h, 6.0, weights=w),))]:
+        assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(plain, given))
+    kind = np.array([INTERIOR, NEUMANN, DIRICHLET, FIT], np.int8)[np.arange(n) % 4]
+    normal = np.zeros((n, dim))
+    normal[:, 0] = 1.0
+    plain = compiled.wls_poisson(x, ptr, idx, n, h, 6.0, normal, kind)
+    given = compiled.wls_poisson(x, ptr, idx, n, h, 6.0, normal, kind, weights=w)
+    assert all(np.array_equal(a, b) for a, b in zip(plain, given))
+    assert nbrs.weights(x, h, 6.0) is nbrs.weights(x, h, 6.0)  # computed once
+    assert np.array_equal(nbrs.weights(x, h, 6.0), w)
+    assert not np.array_equal(nbrs.weights(x, h, 3.0), w)  # another alpha, other weights
+    keep = idx % 3 != 0
+    sub = nbrs.subset(keep)
+    assert np.array_equal(sub.weights(x, h, 6.0), w[keep])
+    moved = x + 0.01 * h  # other positions: computed for them
+    assert sub.weights(moved, h, 6.0) is not sub.weights(x, h, 6.0)
+    with pytest.raises(ValueError, match="do not match"):
+        compiled.wls_poisson(x, ptr, idx, n, h, 6.0, normal, kind, weights=w[:-1])
+
+
 @pytest.mark.parametrize("wall_margin", [0.0, 0.02])
 def test_compiled_free_surface_test_matches_reference(wall_margin):
     """A jittered lattice of fluid in the unit square over a floor of wall particles (normals

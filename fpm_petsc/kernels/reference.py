@@ -46,6 +46,14 @@ def _offsets(points, i, nbrs, h, alpha):
     return d, weight(np.einsum("ij,ij->i", d, d), alpha)
 
 
+def neighbour_weights(points, ptr, idx, n_rows, h, alpha):
+    """The WLS weight of every neighbour entry: weight(|x_j - x_i|^2 / h^2)."""
+    points = np.asarray(points, dtype=np.float64)
+    rows = np.repeat(np.arange(n_rows), np.diff(np.asarray(ptr)))
+    d = (points[np.asarray(idx)] - points[rows]) / h
+    return weight(np.einsum("ij,ij->i", d, d), alpha)
+
+
 def derivative_weights(dim, h, all_second):
     """(n_ops, n_monomials) map from the fitted scaled unknowns to the output operators: the
     gradient components, then the Laplacian or (all_second) each second derivative."""
@@ -59,9 +67,12 @@ def derivative_weights(dim, h, all_second):
     return ops
 
 
-def wls_derivatives(points, ptr, idx, n_rows, h, alpha, eig_floor, all_second=False):
+def wls_derivatives(points, ptr, idx, n_rows, h, alpha, eig_floor, all_second=False,
+                    weights=None):
     """(data, min_eig): operator o's coefficient of neighbour entry k of row i at
-    data[o][k + i], the row's diagonal (minus their sum) at data[o][ptr[i + 1] + i]."""
+    data[o][k + i], the row's diagonal (minus their sum) at data[o][ptr[i + 1] + i]. (`weights`,
+    neighbour_weights' of the lists, is the compiled kernel's shortcut: the twin computes the
+    same.)"""
     points = np.asarray(points, dtype=np.float64)
     ops = derivative_weights(points.shape[1], h, all_second)
     data = np.zeros((len(ops), len(idx) + n_rows))
@@ -80,7 +91,7 @@ def wls_derivatives(points, ptr, idx, n_rows, h, alpha, eig_floor, all_second=Fa
     return list(data), min_eig
 
 
-def wls_quality(points, ptr, idx, n_rows, h, alpha):
+def wls_quality(points, ptr, idx, n_rows, h, alpha, weights=None):
     """The min_eig of wls_derivatives alone."""
     return wls_derivatives(points, ptr, idx, n_rows, h, alpha, np.inf)[1]
 
@@ -95,7 +106,7 @@ def operator_pattern(ptr, idx, n_rows):
     return cols
 
 
-def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind):
+def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind, weights=None):
     """(coef, c_lap, c_neu): the fitted centre value p_i = sum coef p_j + c_lap h^2 f + c_neu h g
     from the neighbours' Taylor rows and the Laplacian (and, on kind 1, Neumann) constraint rows
     (none on kind 3: the plain fit; nothing on kind 2)."""
