@@ -236,11 +236,11 @@ def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
     """(the fluid's volume, its lone particles' part): the area of the fluid triangles (each
     counted by the owner of its lowest-id corner; of those with a boundary corner, the
     boundary_share) and the skin of half a spacing that the free-surface particles stand for
-    beyond their own centres, spacing / 2 times the free surface's length, and spacing^2 for each fluid particle in no fluid triangle
-    (a droplet of one particle, a filament one particle thick: 68 of the 1,621 particles of
-    the rotating square's arms at omega t = 8 counted nothing before) (collective). Without the
-    skin, two surfaces that meet added the width of the gap between them at once (3.4% of two
-    colliding unit blocks)."""
+    beyond their own centres, spacing / 2 times the free surface's length, and spacing^2 for
+    each fluid particle in no fluid triangle (a droplet of one particle, a filament one
+    particle thick: 68 of the 1,621 particles of the rotating square's arms at omega t = 8
+    counted nothing before) (collective). Without the skin, two surfaces that meet added the
+    width of the gap between them at once (3.4% of two colliding unit blocks)."""
     lowest = triangles[np.arange(len(triangles)), np.argmin(view.ids[triangles], axis=1)]
     skin = 0.5 * spacing * edges[2][edges[3]].sum()
     share = boundary_share(view.x[triangles], view.fluid_l[triangles], view.normal[triangles],

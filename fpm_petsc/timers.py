@@ -17,8 +17,8 @@ from .parallel import largest_per_name
 
 class StageTimers:
     """`with timers("pressure"): ...` adds the block's wall seconds (this rank's) to its stage in
-    `seconds`, and with `cpu` its CPU seconds to `cpu_seconds`; with a `meter` (a callable returning an
-    array of counts so far), the counts' growth over the block to `counted`."""
+    `seconds`, and with `cpu` its CPU seconds to `cpu_seconds`; with a `meter` (a callable
+    returning an array of counts so far), the counts' growth over the block to `counted`."""
 
     def __init__(self):
         self.seconds = {}

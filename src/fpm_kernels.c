@@ -327,21 +327,18 @@ static int monomials(int dim, const double *d, double *m) {
     return 9;
 }
 
-/* Scaled offset and Gaussian weight w = exp(-alpha r^2/h^2) of neighbour j seen from row i
- * (0 beyond h). */
-static double offset_weight(int dim, const double *x, int64_t i, int64_t j, double inv_h,
-                            double alpha, double *d) {
-    double r2 = 0.0;
-    for (int a = 0; a < dim; ++a) {
-        d[a] = (x[j * dim + a] - x[i * dim + a]) * inv_h;
-        r2 += d[a] * d[a];
-    }
-    return r2 <= 1.0 ? exp(-alpha * r2) : 0.0;
-}
-
-/* The scaled offset alone, for a weight given (fpm_neighbour_weights). */
+/* The scaled offset d = (x_j - x_i) / h of neighbour j seen from row i. */
 static void offset(int dim, const double *x, int64_t i, int64_t j, double inv_h, double *d) {
     for (int a = 0; a < dim; ++a) d[a] = (x[j * dim + a] - x[i * dim + a]) * inv_h;
+}
+
+/* The scaled offset and the Gaussian weight w = exp(-alpha r^2/h^2) (0 beyond h). */
+static double offset_weight(int dim, const double *x, int64_t i, int64_t j, double inv_h,
+                            double alpha, double *d) {
+    offset(dim, x, i, j, inv_h, d);
+    double r2 = 0.0;
+    for (int a = 0; a < dim; ++a) r2 += d[a] * d[a];
+    return r2 <= 1.0 ? exp(-alpha * r2) : 0.0;
 }
 
 void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64_t *ptr,

@@ -71,8 +71,8 @@ def test_timers_count_per_stage(comm):
 
 
 def test_timers_read_the_cpu_clock_only_when_asked(comm, monkeypatch):
-    """A run's timers read the wall clock alone (a CPU-clock reading cost 0.6 ms on a loaded
-    machine); a benchmark's (cpu = True) add each stage's CPU seconds too."""
+    """A run's timers read the wall clock alone (a CPU-clock reading is a system call, 26 of
+    them a step); a benchmark's (cpu = True) add each stage's CPU seconds too."""
     import fpm_petsc.timers as timers_module
 
     readings = []
