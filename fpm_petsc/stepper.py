@@ -276,6 +276,7 @@ class Stepper:
                                floating=None if fixed else view.active.copy())
         self.solver.prepare(system)
         p, solve = self.solver.solve(system, state["p"])
+        self.solver.release()
         p[conditions.exact] = conditions.dirichlet[conditions.exact]
         return p, solve
 

@@ -196,6 +196,39 @@ def test_kept_preconditioner_follows_the_particles(comm):
     assert global_max(comm, np.abs(p - p_fresh), empty=0.0) <= 1e-8 * scale
 
 
+@pytest.mark.parametrize("pinned", [False, True])
+def test_released_between_solves_the_same_pressure_and_no_matrix_held(comm, pinned):
+    # release() after each solve (as a step does) frees the step's matrix and its arrays; the
+    # kept preconditioner, on hypre's own copy of the first matrix, gives the next solve the
+    # same pressure to the bit as a solver that kept everything.
+    import dataclasses
+    import weakref
+
+    def cases():
+        first = poisson_case(comm, "disk", 41, jitter=0.25)
+        moved = poisson_case(comm, "disk", 41, jitter=0.23,
+                             decomposition=_other_cut(comm, "disk", 41))
+        if pinned:  # the pinned system's path: the shell operator, its own PC matrix
+            for case in (first, moved):
+                case.system = dataclasses.replace(
+                    case.system, floating=np.ones(case.system.n_owned, dtype=bool))
+        return first, moved
+
+    results = []
+    for release in (False, True):
+        first, moved = cases()
+        solver = make_solver("krylov", comm, rtol=1e-11)
+        solver.solve(first.system, np.zeros(first.system.n_owned))
+        if release:
+            arrays = weakref.ref(solver._matrix.getAttr("__csr__")[2]) if comm.size == 1 else None
+            solver.release()
+            assert solver._matrix is None and (arrays is None or arrays() is None)
+        p, info = solver.solve(moved.system, np.zeros(moved.system.n_owned))
+        assert solver.setups == 1 and info.converged
+        results.append((p, info.iterations))
+    assert results[0][1] == results[1][1] and np.array_equal(results[0][0], results[1][0])
+
+
 def test_a_new_preconditioner_once_the_iterations_grow(comm):
     # Another random cloud (other jitters) of the same particles: the kept preconditioner still
     # converges to the same pressure, but with more than REUSE_MARGIN more iterations; the

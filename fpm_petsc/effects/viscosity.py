@@ -114,6 +114,7 @@ class Viscosity(Part):
             x, info = self.solver.solve(system, known[:, c])
             flow.v_star[flow.fluid, c] = x[flow.fluid]
             infos.append(info)
+        self.solver.release()
         self.solve_info = dataclasses.replace(
             infos[0], iterations=sum(i.iterations for i in infos),
             residual=max(i.residual for i in infos), converged=all(i.converged for i in infos))

@@ -1,5 +1,6 @@
 """The two pressure solvers behind one interface: `prepare(system)`, then
-`solve(system, p0) -> (p, SolveInfo)`, both collective, both warm-started from p0.
+`solve(system, p0) -> (p, SolveInfo)`, both collective, both warm-started from p0, and
+`release()` once the system's solves are done (frees its matrix).
 
 - "local":  the paper's local iteration (Jacobi or Gauss-Seidel sweeps of the WLS rows), local.py;
 - "krylov": the global sparse matrix with PETSc KSP (GMRES + BoomerAMG by default), krylov.py.

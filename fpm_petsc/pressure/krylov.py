@@ -88,7 +88,7 @@ class KrylovSolver:
             # python PC must have gone by then (it segfaulted at exit otherwise).
             weakref.finalize(self, _drop_python_pc, self.ksp)
         self._matrices = 0
-        self._matrix = self._csr = None
+        self._matrix = None
         self._pinned = ()  # the shell operator P (I - C) and its preconditioning matrix
         self._prepared_for = None
 
@@ -116,17 +116,19 @@ class KrylovSolver:
         matrix = PETSc.Mat().createAIJWithArrays(size=((n, n_global), (n, n_global)), csr=csr,
                                                  comm=self.comm)
         matrix.assemble()
+        if self.comm.size > 1:  # PETSc copied the arrays; petsc4py would keep them alive
+            matrix.setAttr("__csr__", None)
         self._matrices += 1
         for mat in self._pinned:
             mat.destroy()
         self._pinned = _pinned_operators(matrix, system) if system.pinned else ()
         if self.kept:
-            self.kept.follow(system, self._preconditioning(matrix), csr)
+            self.kept.follow(system, self._preconditioning(matrix))
         self.ksp.setOperators(*(self._pinned or (matrix,)))
         if self._matrix is not None:
             self._matrix.destroy()
-        self._matrix, self._csr = matrix, csr  # PETSc may use the arrays themselves
-        self._prepared_for = system
+        self._matrix = matrix  # on one rank PETSc uses the arrays themselves (petsc4py holds them)
+        self._prepared_for = weakref.ref(system)
 
     def _preconditioning(self, matrix):
         """The matrix the preconditioner is built on: I - C, or for a pinned system I - C with
@@ -136,7 +138,7 @@ class KrylovSolver:
     def solve(self, system, p0):
         """(p, SolveInfo) for (I - C) p = d from the initial pressure p0 (collective). A solve
         that fails with a kept preconditioner is done again with a new one."""
-        if self._prepared_for is not system:
+        if self._prepared_for is None or self._prepared_for() is not system:
             self.prepare(system)
         b = self._matrix.createVecLeft()
         x = self._matrix.createVecRight()
@@ -151,7 +153,7 @@ class KrylovSolver:
             self.ksp.setTolerances(max_it=self.max_iterations)
         iterations, reason = int(self.ksp.getIterationNumber()), self.ksp.getConvergedReason()
         if self.kept and reason <= 0 and not self.kept.fresh:
-            self.kept.set_up(system, self._preconditioning(self._matrix), self._csr)
+            self.kept.set_up(system, self._preconditioning(self._matrix))
             x.setArray(p0)
             self.ksp.solve(b, x)
             reason = self.ksp.getConvergedReason()
@@ -167,11 +169,21 @@ class KrylovSolver:
                             residual=system.relative_residual(p), converged=reason > 0,
                             reason=_reason_name(reason))
 
+    def release(self):
+        """Free the last system's matrix and the pinned operators on it once its solves are
+        done; the kept preconditioner stays (collective). Between two steps' solves nothing
+        holds a matrix then (with the kept set-up on hypre's copy, the dam break's peak RSS at
+        99,130 particles on one rank fell from 5.90 to 4.79 KiB a particle; docs/benchmark.md,
+        "Memory")."""
+        self.ksp.reset()
+        for mat in self._pinned + ((self._matrix,) if self._matrix is not None else ()):
+            mat.destroy()
+        self._pinned, self._matrix, self._prepared_for = (), None, None
+
     def destroy(self):
         """Free the KSP, the kept preconditioner, the last matrix and the pinned operators
         (collective)."""
-        for mat in self._pinned + ((self._matrix,) if self._matrix is not None else ()):
-            mat.destroy()
+        self.release()
         if self.kept:
             self.kept.release()
         self.ksp.destroy()
@@ -194,7 +206,6 @@ class KeptPreconditioner:
         self.fresh = False  # set up for the system being solved
         self._due = True
         self._ids = self._offset = None  # the set-up's particles (this rank's) and first row
-        self._csr = None  # the arrays of the set-up's matrix
         self._fewest = None  # iterations of the solves since the set-up
         self._map = None  # (scatter, vector then, vector then), or None: the same numbering
 
@@ -204,11 +215,11 @@ class KeptPreconditioner:
         pc.setType(PETSc.PC.Type.PYTHON)
         pc.setPythonContext(self)
 
-    def follow(self, system, matrix, csr):
-        """Get ready for `system` (its PETSc matrix `matrix` on the arrays `csr`): set up again
-        where due, else map its rows to the set-up's (collective)."""
+    def follow(self, system, matrix):
+        """Get ready for `system` (its PETSc matrix `matrix`): set up again where due, else map
+        its rows to the set-up's (collective)."""
         if self._due:
-            self.set_up(system, matrix, csr)
+            self.set_up(system, matrix)
             return
         self.fresh = False
         self._free_map()
@@ -223,7 +234,7 @@ class KeptPreconditioner:
             # the identity would precondition it: on the dam break at 1e5 particles the solve
             # after each management step ran into the stale limit (29 iterations) and was done
             # again (8-10 more); set up again at once (docs/benchmark.md).
-            self.set_up(system, matrix, csr)
+            self.set_up(system, matrix)
             return
         now = PETSc.IS().createGeneral((offset + matched).astype(PETSc.IntType), comm=self.comm)
         then = PETSc.IS().createGeneral(rows_then[matched].astype(PETSc.IntType), comm=self.comm)
@@ -233,13 +244,17 @@ class KeptPreconditioner:
         for item in (now, then, template):
             item.destroy()
 
-    def set_up(self, system, matrix, csr):
-        """Set the inner PC up on `matrix`, the matrix of `system` on the arrays `csr`
-        (collective)."""
+    def set_up(self, system, matrix):
+        """Set the inner PC up on `matrix`, the matrix of `system` (collective). It keeps a
+        matrix of its own: BoomerAMG hypre's copy (PCHYPRE converts to it anyway, and takes a
+        MATHYPRE as it is), any other PC a PETSc copy, so that the step's matrix and its arrays
+        can go once its solves are done (KrylovSolver.release)."""
         self._free_map()
         self.inner.reset()  # the old set-up, whose sizes may differ
-        self.inner.setOperators(matrix, matrix)  # the PC keeps its own reference to it
-        self._csr = csr  # and this one to its arrays
+        own = matrix.convert("hypre", PETSc.Mat()) if self.inner.getType() == PETSc.PC.Type.HYPRE \
+            else matrix.duplicate(copy=True)  # convert without `out` would convert in place
+        self.inner.setOperators(own, own)  # the PC keeps its own reference to it
+        own.destroy()
         self.inner.setUp()
         self._ids = np.array(system.halo.owned_ids, dtype=np.int64)
         self._offset = system.halo.offset

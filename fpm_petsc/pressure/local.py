@@ -60,6 +60,9 @@ class LocalIteration:
     def prepare(self, system):
         """Nothing to assemble: the sweeps use the WLS rows as they are."""
 
+    def release(self):
+        """Nothing to free."""
+
     def solve(self, system, p0):
         """(p, SolveInfo) for (I - C) p = d from the initial pressure p0 (collective)."""
         comm = system.halo.comm
