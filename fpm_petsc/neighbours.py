@@ -10,7 +10,9 @@ from .kernels import get as kernels
 @dataclass(frozen=True)
 class Neighbours:
     """CSR lists: the neighbours of owned particle i are local particles idx[ptr[i]:ptr[i+1]]
-    (local = owned followed by ghosts), all within the radius, i itself excluded."""
+    (local = owned followed by ghosts), all within the radius, i itself excluded. The local
+    indices (idx, rows()) are int32, the offsets (ptr) int64: at 1e5 particles the lists and
+    what derives from them were a third of the step's arrays (docs/benchmark.md, "Memory")."""
 
     ptr: np.ndarray
     idx: np.ndarray
@@ -30,7 +32,7 @@ class Neighbours:
 
     @cached_property
     def _rows(self):
-        return np.repeat(np.arange(self.n_rows), self.counts())
+        return np.repeat(np.arange(self.n_rows, dtype=np.int32), self.counts())
 
     def entries(self, rows):
         """(entries, owner): the positions in idx of the neighbour entries of the owned

@@ -11,32 +11,32 @@ cnp.import_array()
 
 cdef extern from "fpm_kernels.h":
     int fpm_neighbours(int dim, int64_t n_points, const double *points, int64_t n_query,
-                       double radius, int64_t *ptr, int64_t **idx) nogil
+                       double radius, int64_t *ptr, int32_t **idx) nogil
     int fpm_neighbours_of(int dim, int64_t n_points, const double *points, int64_t n_query,
-                          const double *query, double radius, int64_t *ptr, int64_t **idx) nogil
+                          const double *query, double radius, int64_t *ptr, int32_t **idx) nogil
     void fpm_free(void *p) nogil
     int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                            const int64_t *idx, const double *weights, double h, double alpha,
+                            const int32_t *idx, const double *weights, double h, double alpha,
                             double eig_floor, int all_second, double *const *data,
                             double *min_eig) nogil
     int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                        const int64_t *idx, const double *weights, double h, double alpha,
+                        const int32_t *idx, const double *weights, double h, double alpha,
                         double *min_eig) nogil
     void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                               const int64_t *idx, double h, double alpha, double *w) nogil
+                               const int32_t *idx, double h, double alpha, double *w) nogil
     int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x,
-                         const int64_t *ptr, const int64_t *idx, const int8_t *role,
+                         const int64_t *ptr, const int32_t *idx, const int8_t *role,
                          const double *normal, double radius, double wall_margin,
                          int8_t *flag) nogil
-    void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+    void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                               int32_t *cols) nogil
-    double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+    double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                          const double *coef, const double *rhs, double omega, double *p) nogil
     int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                        const int64_t *idx, const double *weights, double h, double alpha,
+                        const int32_t *idx, const double *weights, double h, double alpha,
                         const double *normal, const int8_t *row_kind, double *coef,
                         double *c_lap, double *c_neu) nogil
-    int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+    int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                        const double *coef, const int64_t *local_to_global, int64_t row_offset,
                        int32_t *out_ptr, int32_t *out_cols, double *out_vals) nogil
     int fpm_nearest_segment(int64_t n, const double *x, int64_t n_seg, const double *a,
@@ -60,12 +60,12 @@ def _points(x):
     return x
 
 
-cdef _take_rows(int64_t n_query, int64_t[::1] ptr, int64_t *raw):
+cdef _take_rows(int64_t n_query, int64_t[::1] ptr, int32_t *raw):
     cdef int64_t nnz = ptr[n_query]
-    idx = np.empty(nnz, dtype=np.int64)
-    cdef int64_t[::1] view = idx
+    idx = np.empty(nnz, dtype=np.int32)
+    cdef int32_t[::1] view = idx
     if nnz > 0:
-        memcpy(&view[0], raw, nnz * sizeof(int64_t))
+        memcpy(&view[0], raw, nnz * sizeof(int32_t))
     fpm_free(raw)
     return idx
 
@@ -76,9 +76,10 @@ def neighbours(points, Py_ssize_t n_query, double radius):
     cdef double[:, ::1] x = _points(points)
     if n_query < 0 or n_query > x.shape[0]:
         raise ValueError("n_query must lie in [0, len(points)]")
+    _fits_the_index(x.shape[0])
     ptr = np.zeros(n_query + 1, dtype=np.int64)
     cdef int64_t[::1] p = ptr
-    cdef int64_t *raw = NULL
+    cdef int32_t *raw = NULL
     cdef int err
     cdef double *xp = &x[0, 0] if x.shape[0] > 0 else NULL
     with nogil:
@@ -93,9 +94,10 @@ def neighbours_of(points, query, double radius):
     cdef double[:, ::1] q = _points(query)
     if q.shape[1] != x.shape[1]:
         raise ValueError("points and query differ in dimension")
+    _fits_the_index(x.shape[0])
     ptr = np.zeros(q.shape[0] + 1, dtype=np.int64)
     cdef int64_t[::1] p = ptr
-    cdef int64_t *raw = NULL
+    cdef int32_t *raw = NULL
     cdef int err
     cdef double *xp = &x[0, 0] if x.shape[0] > 0 else NULL
     cdef double *qp = &q[0, 0] if q.shape[0] > 0 else NULL
@@ -106,14 +108,22 @@ def neighbours_of(points, query, double radius):
     return ptr, _take_rows(q.shape[0], p, raw)
 
 
+def _fits_the_index(Py_ssize_t n_points):
+    if n_points >= 2 ** 31:
+        raise ValueError("more than 2^31 - 1 local particles on one rank (32-bit neighbour "
+                         "indices)")
+
+
 def _csr(ptr, idx, Py_ssize_t n_rows, Py_ssize_t n_points):
+    """(ptr, idx) as the kernels take them: int64 row offsets, int32 local indices (n_points
+    at most 2^31 - 1: the range is checked before the cast)."""
     ptr = np.ascontiguousarray(ptr, dtype=np.int64)
-    idx = np.ascontiguousarray(idx, dtype=np.int64)
+    idx = np.asarray(idx)
     if ptr.shape[0] != n_rows + 1 or idx.shape[0] != ptr[n_rows]:
         raise ValueError("neighbour lists do not match the number of rows")
     if idx.shape[0] and (idx.min() < 0 or idx.max() >= n_points):
         raise ValueError("neighbour index out of range")
-    return ptr, idx
+    return ptr, np.ascontiguousarray(idx, dtype=np.int32)
 
 
 cdef const double *_given(weights, Py_ssize_t nnz) except? NULL:
@@ -134,7 +144,7 @@ def neighbour_weights(points, ptr, idx, Py_ssize_t n_rows, double h, double alph
     if idx.shape[0] == 0:
         return w
     cdef int64_t[::1] p = ptr
-    cdef int64_t[::1] j = idx
+    cdef int32_t[::1] j = idx
     cdef double[::1] out = w
     with nogil:
         fpm_neighbour_weights(<int>x.shape[1], n_rows, &x[0, 0], &p[0], &j[0], h, alpha, &out[0])
@@ -157,7 +167,7 @@ def wls_derivatives(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha,
     if n_rows == 0:
         return data, min_eig
     cdef int64_t[::1] p = ptr
-    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef int32_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int32)
     cdef double *outputs[10]
     cdef double[::1] view
     for o in range(n_ops):
@@ -182,7 +192,7 @@ def wls_quality(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, wei
     if n_rows == 0:
         return min_eig
     cdef int64_t[::1] p = ptr
-    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef int32_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int32)
     cdef double[::1] e = min_eig
     cdef int err
     with nogil:
@@ -200,7 +210,7 @@ def operator_pattern(ptr, idx, Py_ssize_t n_rows):
     if n_rows == 0:
         return cols
     cdef int64_t[::1] p = ptr
-    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef int32_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int32)
     cdef int32_t[::1] c = cols
     with nogil:
         fpm_operator_pattern(n_rows, &p[0], &j[0], &c[0])
@@ -223,7 +233,7 @@ def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, nor
     if idx.shape[0] == 0:
         return coef, c_lap, c_neu
     cdef int64_t[::1] p = ptr
-    cdef int64_t[::1] j = idx
+    cdef int32_t[::1] j = idx
     cdef double[:, ::1] nrm = normal_a
     cdef int8_t[::1] kind = kind_a
     cdef double[::1] c = coef
@@ -253,7 +263,7 @@ def free_surface(points, rows, ptr, idx, role, normal, double radius, double wal
         raise ValueError("the free-surface test is 2D")
     cdef int64_t[::1] r = rows_a
     cdef int64_t[::1] p = ptr
-    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef int32_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int32)
     cdef int8_t[::1] ro = role_a
     cdef double[:, ::1] nr = normal_a
     cdef int8_t[::1] f = flag
@@ -267,11 +277,11 @@ def free_surface(points, rows, ptr, idx, role, normal, double radius, double wal
 
 def sor_sweep(indptr, indices, coef, rhs, double omega, p, bint checked=True):
     """One Gauss-Seidel (SOR) sweep of p = C p + rhs in place over the len(rhs) rows of the CSR
-    matrix C (indptr, indices, coef: int64, int64, float64, contiguous); p (float64, in place)
+    matrix C (indptr, indices, coef: int64, int32, float64, contiguous); p (float64, in place)
     holds the rows' values first, then the other columns'. Returns sum |change|. checked=False
     skips the check of the column indices (for repeated sweeps of a matrix checked once)."""
     cdef int64_t[::1] ptr = indptr
-    cdef int64_t[::1] idx = indices
+    cdef int32_t[::1] idx = indices
     cdef double[::1] c = coef
     cdef double[::1] d = rhs
     cdef double[::1] values = p
@@ -312,7 +322,7 @@ def global_csr(indptr, indices, coef, local_to_global, row_offset):
     if n == 0:
         return out_ptr, out_cols, out_vals
     cdef int64_t[::1] p = ptr
-    cdef int64_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int64)
+    cdef int32_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int32)
     cdef double[::1] c = values_in if idx.shape[0] else np.zeros(1)
     cdef int64_t[::1] g = l2g if l2g.shape[0] else np.zeros(1, np.int64)
     cdef int32_t[::1] op = out_ptr

@@ -78,7 +78,7 @@ static void cells_free(CellList *g) { free(g->start); free(g->order); }
 
 /* Appends to *idx (capacity *cap, length *len) the points within radius of q, except `self`. */
 static int scan_cells(const CellList *g, const double *pts, const double *q, double radius,
-                      int64_t self, int64_t **idx, int64_t *len, int64_t *cap) {
+                      int64_t self, fpm_index **idx, int64_t *len, int64_t *cap) {
     int dim = g->dim;
     int64_t c0[3] = {0, 0, 0}, c1[3] = {0, 0, 0};
     /* A small margin, so that a point at exactly `radius` is never missed because its cell
@@ -104,12 +104,12 @@ static int scan_cells(const CellList *g, const double *pts, const double *q, dou
                     if (d2 > r2) continue;
                     if (*len == *cap) {
                         int64_t ncap = 2 * *cap + 64;
-                        int64_t *grown = realloc(*idx, (size_t)ncap * sizeof(int64_t));
+                        fpm_index *grown = realloc(*idx, (size_t)ncap * sizeof(fpm_index));
                         if (!grown) return FPM_ERR_NOMEM;
                         *idx = grown;
                         *cap = ncap;
                     }
-                    (*idx)[(*len)++] = j;
+                    (*idx)[(*len)++] = (fpm_index)j;
                 }
             }
     return FPM_OK;
@@ -117,13 +117,13 @@ static int scan_cells(const CellList *g, const double *pts, const double *q, dou
 
 static int neighbours_impl(int dim, int64_t n_points, const double *points, int64_t n_query,
                            const double *query, int exclude_self, double radius, int64_t *ptr,
-                           int64_t **idx) {
+                           fpm_index **idx) {
     if (dim < 1 || dim > 3) return FPM_ERR_DIM;
     CellList g;
     int err = cells_build(&g, dim, n_points, points, radius);
     if (err) return err;
     int64_t len = 0, cap = 32 * (n_query > 0 ? n_query : 1);
-    *idx = malloc((size_t)cap * sizeof(int64_t));
+    *idx = malloc((size_t)cap * sizeof(fpm_index));
     if (!*idx) { cells_free(&g); return FPM_ERR_NOMEM; }
     ptr[0] = 0;
     for (int64_t i = 0; i < n_query; ++i) {
@@ -139,12 +139,12 @@ static int neighbours_impl(int dim, int64_t n_points, const double *points, int6
 }
 
 int fpm_neighbours(int dim, int64_t n_points, const double *points, int64_t n_query,
-                   double radius, int64_t *ptr, int64_t **idx) {
+                   double radius, int64_t *ptr, fpm_index **idx) {
     return neighbours_impl(dim, n_points, points, n_query, points, 1, radius, ptr, idx);
 }
 
 int fpm_neighbours_of(int dim, int64_t n_points, const double *points, int64_t n_query,
-                      const double *query, double radius, int64_t *ptr, int64_t **idx) {
+                      const double *query, double radius, int64_t *ptr, fpm_index **idx) {
     return neighbours_impl(dim, n_points, points, n_query, query, 0, radius, ptr, idx);
 }
 
@@ -342,7 +342,7 @@ static double offset_weight(int dim, const double *x, int64_t i, int64_t j, doub
 }
 
 void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                           const int64_t *idx, double h, double alpha, double *w) {
+                           const fpm_index *idx, double h, double alpha, double *w) {
     const double inv_h = 1.0 / h;
     for (int64_t i = 0; i < n_rows; ++i)
         for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) {
@@ -386,7 +386,7 @@ static void scratch_free(Scratch *s) { free(s->m); free(s->wm); }
  * `given` (the row's entries of fpm_neighbour_weights) or computed. Returns sum_k w_k.
  * Inlined with constant sizes, so that the accumulation stays in registers. */
 FPM_INLINE double accumulate_moments(const int dim, const int nu, const int value,
-                                     const double *x, int64_t i, const int64_t *nbrs,
+                                     const double *x, int64_t i, const fpm_index *nbrs,
                                      const double *given, int64_t nk, double inv_h,
                                      double alpha, Scratch *s, double *a) {
     const int64_t cap = s->cap;
@@ -414,7 +414,7 @@ FPM_INLINE double accumulate_moments(const int dim, const int nu, const int valu
 
 /* The moment matrix of the derivative fit (no value unknown), normalised by sum_k w_k (where
  * that is not 0); returns sum_k w_k. */
-static double moment_matrix(int dim, int nm, const double *x, int64_t i, const int64_t *nbrs,
+static double moment_matrix(int dim, int nm, const double *x, int64_t i, const fpm_index *nbrs,
                             const double *given, int64_t nk, double inv_h, double alpha,
                             Scratch *s, double *a) {
     const double wsum = dim == 2
@@ -447,7 +447,7 @@ static void eigen_range(int nm, const double *a, double *emin, double *emax) {
 }
 
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                        const int64_t *idx, const double *weights, double h, double alpha,
+                        const fpm_index *idx, const double *weights, double h, double alpha,
                         double eig_floor, int all_second, double *const *data,
                         double *min_eig) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
@@ -515,7 +515,7 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
 }
 
 int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                    const int64_t *idx, const double *weights, double h, double alpha,
+                    const fpm_index *idx, const double *weights, double h, double alpha,
                     double *min_eig) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nm = dim == 2 ? 5 : 9;
@@ -533,7 +533,7 @@ int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr
     return FPM_OK;
 }
 
-void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
                           int32_t *cols) {
     for (int64_t i = 0; i < n_rows; ++i) {
         for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) cols[k + i] = (int32_t)idx[k];
@@ -542,7 +542,7 @@ void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx
 }
 
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                    const int64_t *idx, const double *weights, double h, double alpha,
+                    const fpm_index *idx, const double *weights, double h, double alpha,
                     const double *normal, const int8_t *row_kind, double *coef, double *c_lap,
                     double *c_neu) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
@@ -638,7 +638,7 @@ static int arcs_leave_gap(Arc *arcs, int64_t n) {
 }
 
 int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const int64_t *ptr,
-                     const int64_t *idx, const int8_t *role, const double *normal,
+                     const fpm_index *idx, const int8_t *role, const double *normal,
                      double radius, double wall_margin, int8_t *flag) {
     int64_t cap = 64;
     Arc *arcs = malloc((size_t)cap * sizeof(Arc));
@@ -692,7 +692,7 @@ int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const
 
 /* ------------------------------------------------------- Gauss-Seidel sweep */
 
-double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, const double *coef,
+double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const fpm_index *idx, const double *coef,
                      const double *rhs, double omega, double *p) {
     double changed = 0.0;
     for (int64_t i = 0; i < n_rows; ++i) {
@@ -707,7 +707,7 @@ double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, con
 
 /* ------------------------------------------------- the pressure matrix's rows */
 
-int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int64_t *idx, const double *coef,
+int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const fpm_index *idx, const double *coef,
                    const int64_t *local_to_global, int64_t row_offset, int32_t *out_ptr,
                    int32_t *out_cols, double *out_vals) {
     out_ptr[0] = 0;

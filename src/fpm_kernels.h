@@ -11,6 +11,11 @@
 /* Largest number of WLS unknowns: 1 + 9 (value + first and second derivatives in 3D). */
 #define FPM_MAX_UNKNOWNS 10
 
+/* A local particle's index in a neighbour list (and a CSR column): 32 bits, so a rank holds
+ * fewer than 2^31 local particles; half the memory of the lists, and the int32 indices
+ * SciPy and PETSc keep are taken as they are. */
+typedef int32_t fpm_index;
+
 /* Error codes returned by the kernels. */
 #define FPM_OK 0
 #define FPM_ERR_DIM -1
@@ -21,11 +26,11 @@
  * point is not its own neighbour. On return row i is idx[ptr[i]:ptr[i+1]]; *idx is allocated
  * with malloc and owned by the caller (free it with fpm_free). */
 int fpm_neighbours(int dim, int64_t n_points, const double *points, int64_t n_query,
-                   double radius, int64_t *ptr, int64_t **idx);
+                   double radius, int64_t *ptr, fpm_index **idx);
 
 /* Neighbours of n_query outside points among n_points points (no self exclusion); same output. */
 int fpm_neighbours_of(int dim, int64_t n_points, const double *points, int64_t n_query,
-                      const double *query, double radius, int64_t *ptr, int64_t **idx);
+                      const double *query, double radius, int64_t *ptr, fpm_index **idx);
 
 void fpm_free(void *p);
 
@@ -39,13 +44,13 @@ void fpm_free(void *p);
  * A / sum_j w_j (the neighbourhood's quality; 0 for collinear neighbours); rows whose min_eig is
  * not above eig_floor get zero coefficients. */
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                        const int64_t *idx, const double *weights, double h, double alpha,
+                        const fpm_index *idx, const double *weights, double h, double alpha,
                         double eig_floor, int all_second, double *const *data,
                         double *min_eig);
 
 /* min_eig of fpm_wls_derivatives alone (the neighbourhoods' quality), no operators. */
 int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                    const int64_t *idx, const double *weights, double h, double alpha,
+                    const fpm_index *idx, const double *weights, double h, double alpha,
                     double *min_eig);
 
 /* The weight w = exp(-alpha |d|^2) (0 beyond |d| = 1) of every neighbour entry k, d = (x_j -
@@ -53,11 +58,11 @@ int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr
  * (their `weights` argument; NULL: each computes them). The exp was 0.3 us of a row's 1.0-2.4 us
  * at 27 neighbours. */
 void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                           const int64_t *idx, double h, double alpha, double *w);
+                           const fpm_index *idx, double h, double alpha, double *w);
 
 /* The column indices of the derivative operators' CSR layout (each row's neighbours, then the
  * row itself): cols[k + i] = idx[k], cols[ptr[i + 1] + i] = i. */
-void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx,
+void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
                           int32_t *cols);
 
 /* WLS Poisson rows (Tiwari & Kuhnert, section 4.1): unknowns [p, first and second derivatives]
@@ -68,7 +73,7 @@ void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int64_t *idx
  * row_kind == 3 have no constraint row: coef is then the plain quadratic fit's centre value
  * from the neighbours alone (c_lap = c_neu = 0). */
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
-                    const int64_t *idx, const double *weights, double h, double alpha,
+                    const fpm_index *idx, const double *weights, double h, double alpha,
                     const double *normal, const int8_t *row_kind, double *coef, double *c_lap,
                     double *c_neu);
 
@@ -76,7 +81,7 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
  * values, p_i += omega (sum_k coef[k] p[idx[k]] + rhs[i] - p_i) for k in ptr[i]..ptr[i+1]
  * (p holds the rows first, then any further columns, which the sweep reads only). Returns
  * sum_i |change of p_i|. */
-double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, const double *coef,
+double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const fpm_index *idx, const double *coef,
                      const double *rhs, double omega, double *p);
 
 
@@ -85,7 +90,7 @@ double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int64_t *idx, con
  * and 1 at its diagonal, global column row_offset + i (none of the entries), in increasing
  * columns (what MatCreateSeqAIJWithArrays needs, and MatSetValues inserts fastest). out_ptr has
  * n_rows + 1 entries, out_cols and out_vals ptr[n_rows] + n_rows. */
-int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int64_t *idx, const double *coef,
+int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const fpm_index *idx, const double *coef,
                    const int64_t *local_to_global, int64_t row_offset, int32_t *out_ptr,
                    int32_t *out_cols, double *out_vals);
 
@@ -106,7 +111,7 @@ int fpm_nearest_segment(int64_t n, const double *x, int64_t n_seg, const double 
  * found; role 0 is ignored.
  * Neighbours should be listed within 2 * radius. */
 int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const int64_t *ptr,
-                     const int64_t *idx, const int8_t *role, const double *normal,
+                     const fpm_index *idx, const int8_t *role, const double *normal,
                      double radius, double wall_margin, int8_t *flag);
 
 #endif
