@@ -142,8 +142,8 @@ class LocalView:
                 quality = wls.stencil_quality(self.x, self.fluid_neighbours(mixed), h,
                                               alpha=alpha)
                 good[mixed] = quality[mixed] >= weak
-            values = wls.fit_values(self.x, self.fluid_neighbours(good), h, alpha=alpha,
-                                    rows=good)
+            values = wls.fit_values(self.x, self.neighbours, h, alpha=alpha, rows=good,
+                                    among=self.fluid_l)
             self._fluid_fit = FluidFit(values=values, good=good)
         return self._fluid_fit
 

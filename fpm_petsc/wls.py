@@ -159,16 +159,24 @@ def poisson_rows(x_local, neighbours, h, row_kind, normal, alpha=DEFAULT_ALPHA,
     return PoissonRows(coupling=coupling, c_lap=c_lap, c_neu=c_neu, row_kind=row_kind, h=float(h))
 
 
-def fit_values(x_local, neighbours, h, alpha=DEFAULT_ALPHA, rows=None, backend="compiled"):
+def fit_values(x_local, neighbours, h, alpha=DEFAULT_ALPHA, rows=None, among=None,
+               backend="compiled"):
     """The operator R (n_owned x n_local) of the centre value of the weighted second-order fit
     through the neighbours alone, f_i ~ (R f)_i = sum_j r_ij f_j (f_i itself left out; exact
     for quadratic fields where the neighbourhood is not degenerate), on the owned rows of the
-    mask `rows` (all by default; zero rows elsewhere)."""
+    mask `rows` (all by default; zero rows elsewhere), through the neighbours marked in the
+    local mask `among` only (all by default): the others weigh 0, which gives every
+    coefficient to the bit as lists without them would (their coefficients are zeros), without
+    a copy of the lists."""
+    x_local = np.ascontiguousarray(x_local, dtype=np.float64)
     n = neighbours.n_rows
-    dim = np.asarray(x_local).shape[1]
     kind = np.full(n, FIT, dtype=np.int8)
     if rows is not None:
         kind[~rows] = DIRICHLET  # skipped by the kernel: no coefficients
-    fit = poisson_rows(x_local, neighbours, h, kind, np.zeros((n, dim)), alpha=alpha,
-                       backend=backend)
-    return fit.coupling
+    weights = neighbours.weights(x_local, h, alpha, backend)
+    if among is not None:
+        weights = np.where(among[neighbours.idx], weights, 0.0)
+    coef, _, _ = kernels(backend).wls_poisson(
+        x_local, neighbours.ptr, neighbours.idx, n, float(h), float(alpha),
+        np.zeros((n, x_local.shape[1])), kind, weights=weights)
+    return sp.csr_matrix((coef, neighbours.idx, neighbours.ptr), shape=(n, len(x_local)))

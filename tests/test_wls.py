@@ -56,6 +56,28 @@ def test_operators_reproduce_quadratics(comm, layout):
         assert global_max(comm, error, empty=0.0) < 1e-10, name
 
 
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+def test_a_fit_among_some_neighbours_is_the_fit_of_the_lists_without_the_others(comm, backend):
+    # The velocity filter fits through the fluid neighbours: weighing the others 0 gives the
+    # coefficients of lists without them, to the bit with the compiled kernel (zeros at the
+    # others), without the copy of the lists.
+    cloud, rcb = distributed_cloud(comm, "square", 17, jitter=0.3)
+    _, x_local = _stencils_on(comm, cloud, rcb, 3.0 / 16)
+    nbrs = find_neighbours(x_local, len(cloud.x), 3.0 / 16)
+    among = np.random.default_rng(comm.rank).random(len(x_local)) < 0.8
+    rows = np.random.default_rng(7 + comm.rank).random(nbrs.n_rows) < 0.9
+    weighed = fit_values(x_local, nbrs, 3.0 / 16, rows=rows, among=among, backend=backend)
+    left_out = fit_values(x_local, nbrs.subset(among[nbrs.idx]), 3.0 / 16, rows=rows,
+                          backend=backend)
+    others = ~among[nbrs.idx]
+    assert others.any() and np.all(weighed.data[others] == 0.0)
+    if backend == "compiled":
+        assert np.array_equal(weighed.data[~others], left_out.data)
+    else:
+        assert np.allclose(weighed.data[~others], left_out.data, rtol=1e-12, atol=1e-13)
+    assert np.array_equal(weighed.indices[~others], left_out.indices)
+
+
 def _single_rank_cloud(comm, x):
     """All of x on rank 0 (a tiny hand-made cloud), nothing elsewhere."""
     x = np.asarray(x, dtype=np.float64) if comm.rank == 0 else np.zeros((0, 2))

@@ -109,7 +109,8 @@ def operator_pattern(ptr, idx, n_rows):
 def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind, weights=None):
     """(coef, c_lap, c_neu): the fitted centre value p_i = sum coef p_j + c_lap h^2 f + c_neu h g
     from the neighbours' Taylor rows and the Laplacian (and, on kind 1, Neumann) constraint rows
-    (none on kind 3: the plain fit; nothing on kind 2)."""
+    (none on kind 3: the plain fit; nothing on kind 2). Given `weights` (one per entry) replace
+    the computed ones (wls.fit_values zeroes some)."""
     points = np.asarray(points, dtype=np.float64)
     dim = points.shape[1]
     nu = 6 if dim == 2 else 10
@@ -124,6 +125,8 @@ def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind, weights=No
             continue
         rows = slice(ptr[i], ptr[i + 1])
         d, w = _offsets(points, i, idx[rows], h, alpha)
+        if weights is not None:
+            w = np.asarray(weights[rows], dtype=np.float64)
         m = np.hstack([np.ones((len(d), 1)), monomials(d)])
         lap = np.zeros(nu) if row_kind[i] == 3 else lap_row
         neu = np.zeros(nu)
