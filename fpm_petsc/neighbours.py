@@ -44,8 +44,9 @@ class Neighbours:
         return self.ptr[rows][owner] + np.arange(counts.sum()) - starts[owner], owner
 
     def count_marked(self, marked):
-        """How many neighbours of each owned particle are marked in the local mask `marked`."""
-        return np.bincount(self.rows(), weights=marked[self.idx], minlength=self.n_rows)
+        """How many neighbours of each owned particle are marked in the local mask `marked`
+        (int64; the marked entries' rows counted, not a float weight per entry)."""
+        return np.bincount(self.rows()[marked[self.idx]], minlength=self.n_rows)
 
     def nearest(self, x_local, keep):
         """(neighbour, distance) of each owned particle's nearest neighbour among the entries
