@@ -43,10 +43,10 @@ class Neighbours:
         starts = np.cumsum(counts) - counts
         return self.ptr[rows][owner] + np.arange(counts.sum()) - starts[owner], owner
 
-    def count_marked(self, marked):
+    def count_marked(self, marked, backend="compiled"):
         """How many neighbours of each owned particle are marked in the local mask `marked`
-        (int64; the marked entries' rows counted, not a float weight per entry)."""
-        return np.bincount(self.rows()[marked[self.idx]], minlength=self.n_rows)
+        (int64)."""
+        return kernels(backend).count_marked(self.ptr, self.idx, self.n_rows, marked)
 
     def nearest(self, x_local, keep):
         """(neighbour, distance) of each owned particle's nearest neighbour among the entries

@@ -65,8 +65,8 @@ def facing_walls(x_local, rows, normals, velocities, walls_local, wall_normals_l
     return facing_particles(x_local, rows, normals, walls_local, distance, coming)
 
 
-def across_surface(x_local, rows, neighbours, fluid_local, surface_local, normal_local):
-    """True for each neighbour pair (rows[k], neighbours[k]) of fluid particles that a free
+def across_surface(x_local, neighbours, fluid_local, surface_local, normal_local):
+    """True for each neighbour entry (a mask over the lists' idx) of fluid particles that a free
     surface separates: one of them a surface particle and the other ahead of it, in the
     60-degree cone around its outward normal, (x_j - x_i) . n_i > cos 60 |x_j - x_i|; or two
     surface particles that face each other, each on the other's gas side ((x_j - x_i) . n_i > 0
@@ -77,10 +77,12 @@ def across_surface(x_local, rows, neighbours, fluid_local, surface_local, normal
     kept, where at a front or a bend the one behind has the one ahead in its cone. Such a pair
     lies across a gas gap (two drops before they touch): inside one body nothing is ahead of a
     surface particle."""
-    apart = np.zeros(len(rows), dtype=bool)
-    pairs = np.flatnonzero((surface_local[rows] | surface_local[neighbours])
-                           & fluid_local[rows] & fluid_local[neighbours])
-    i, j = rows[pairs], neighbours[pairs]
+    n = neighbours.n_rows
+    apart = np.zeros(len(neighbours.idx), dtype=bool)
+    of_surface_rows, _ = neighbours.entries(np.flatnonzero(surface_local[:n]))
+    pairs = np.union1d(of_surface_rows, np.flatnonzero(surface_local[neighbours.idx]))
+    i, j = neighbours.rows()[pairs], neighbours.idx[pairs]
+    pairs, i, j = (a[fluid_local[i] & fluid_local[j]] for a in (pairs, i, j))
     d = x_local[j] - x_local[i]
     ahead_i = np.einsum("ij,ij->i", d, normal_local[i])  # of j, along n_i (0 off the surface)
     ahead_j = -np.einsum("ij,ij->i", d, normal_local[j])
@@ -105,11 +107,13 @@ def moment_normals(x_local, neighbours, fluid_local, h, alpha=6.0, rows=None):
     """Unit vectors pointing away from the weighted mean of each owned particle's fluid
     neighbours, n_i = -sum_j w_ij (x_j - x_i) / |...| (zero where that sum vanishes), of the
     owned particles of the mask `rows` (all by default; zero elsewhere)."""
-    row_of = neighbours.rows()
-    keep = fluid_local[neighbours.idx]
-    if rows is not None:
-        keep &= rows[row_of]
-    d = x_local[neighbours.idx[keep]] - x_local[row_of[keep]]
+    if rows is None:
+        row_of, idx = neighbours.rows(), neighbours.idx
+    else:  # the rows' own entries, in the lists' order (the sums as over all entries)
+        entries, owner = neighbours.entries(np.flatnonzero(rows))
+        row_of, idx = np.flatnonzero(rows)[owner], neighbours.idx[entries]
+    keep = fluid_local[idx]
+    d = x_local[idx[keep]] - x_local[row_of[keep]]
     w = weight((d * d).sum(axis=1) / h ** 2, alpha)
     m = -np.stack([np.bincount(row_of[keep], weights=w * d[:, a], minlength=neighbours.n_rows)
                    for a in range(x_local.shape[1])], axis=1)

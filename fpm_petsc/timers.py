@@ -5,8 +5,11 @@ what a benchmark on a shared machine compares: other processes inflate the wall 
 these. They are read only where a benchmark asks (`cpu = True`): a run has no use for them,
 and a reading is a system call (5-11 us here against 0.1 us for the wall clock, 26 of them a
 step). A benchmark may also count, per stage, what meters read (parallel.traffic's counts) and
-what PETSc's log saw (its messages, their bytes, its reductions)."""
+what PETSc's log saw (its messages, their bytes, its reductions), and with `memory` (while
+tracemalloc traces) each stage's peak of traced memory: NumPy's arrays and Python's objects,
+not PETSc's nor hypre's."""
 import time
+import tracemalloc
 
 import numpy as np
 
@@ -18,14 +21,19 @@ from .parallel import largest_per_name
 class StageTimers:
     """`with timers("pressure"): ...` adds the block's wall seconds (this rank's) to its stage in
     `seconds`, and with `cpu` its CPU seconds to `cpu_seconds`; with a `meter` (a callable
-    returning an array of counts so far), the counts' growth over the block to `counted`."""
+    returning an array of counts so far), the counts' growth over the block to `counted`; with
+    `memory`, (traced bytes at the block's start, the block's peak) of the stage's block with
+    the highest peak to `memory_peaks` (an enclosing block's peak takes its inner ones')."""
 
     def __init__(self):
         self.seconds = {}
         self.cpu_seconds = {}
         self.counted = {}
+        self.memory_peaks = {}
         self.cpu = False
         self.meter = None
+        self.memory = False
+        self._open = []  # [start, peak so far] of the blocks open, innermost last (memory)
         self._petsc = {}
         self._petsc_base = {}
 
@@ -42,7 +50,7 @@ class StageTimers:
 
     def reset(self):
         """Forget the seconds and counts so far (a benchmark's warm-up steps)."""
-        self.seconds, self.cpu_seconds, self.counted = {}, {}, {}
+        self.seconds, self.cpu_seconds, self.counted, self.memory_peaks = {}, {}, {}, {}
         self._petsc_base = self.petsc_traffic()
 
     def petsc_traffic(self):
@@ -75,6 +83,13 @@ class _Stage:
         stage.push()
         event.begin()
         self.counts_start = self.timers.meter() if self.timers.meter else None
+        self.traced = self.timers.memory and tracemalloc.is_tracing()
+        if self.traced:
+            now, peak = tracemalloc.get_traced_memory()
+            if self.timers._open:  # the enclosing block's peak so far, before the reset
+                self.timers._open[-1][1] = max(self.timers._open[-1][1], peak)
+            tracemalloc.reset_peak()
+            self.timers._open.append([now, now])
         self.start = time.perf_counter()
         self.cpu_start = time.process_time() if self.timers.cpu else None
 
@@ -88,6 +103,13 @@ class _Stage:
         if self.counts_start is not None:
             timers.counted[self.name] = timers.counted.get(self.name, 0.0) \
                 + timers.meter() - self.counts_start
+        if self.traced:
+            start, peak = timers._open.pop()
+            peak = max(peak, tracemalloc.get_traced_memory()[1])
+            if peak > timers.memory_peaks.get(self.name, (0, -1))[1]:
+                timers.memory_peaks[self.name] = (start, peak)
+            if timers._open:
+                timers._open[-1][1] = max(timers._open[-1][1], peak)
         stage, event = timers._log(self.name)
         event.end()
         stage.pop()

@@ -125,9 +125,11 @@ class LocalView:
         """The neighbour lists with the fluid particles only (of the given rows only, a mask;
         the others left empty)."""
         nbrs = self.neighbours
-        keep = self.fluid_l[nbrs.idx]
-        if rows is not None:
-            keep &= rows[nbrs.rows()]
+        if rows is None:
+            return nbrs.subset(self.fluid_l[nbrs.idx])
+        entries, _ = nbrs.entries(np.flatnonzero(rows))  # the rows' own entries alone
+        keep = np.zeros(len(nbrs.idx), dtype=bool)
+        keep[entries[self.fluid_l[nbrs.idx[entries]]]] = True
         return nbrs.subset(keep)
 
     def fluid_fit(self, h, alpha, stencil_quality, weak):

@@ -16,7 +16,11 @@ the output's seconds and bytes per snapshot.
 
 writes out/bench_step/bench_step.json (one record per job, appended to what is there) and
 bench_step.md (a table per job and a summary). Extra PETSc options for the worker (e.g.
--fpm_pressure_reuse_preconditioner 0) follow `--petsc`.
+-fpm_pressure_reuse_preconditioner 0) follow `--petsc`. With `--trace-memory` the worker runs
+under tracemalloc and each stage's table row adds the traced memory (NumPy's arrays and
+Python's objects, not PETSc's nor hypre's) at the start of its block with the highest peak and
+that peak, on the rank with the highest (tracing slows the step: read the times from a run
+without it).
 """
 import argparse
 import json
@@ -27,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tracemalloc
 
 CASE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "cases", "dam_break.toml")
 FLUID_AREA, WALL_LENGTH = 0.1 * 0.2, 0.4 + 0.6 + 0.4  # of the case: N(s) ~ A / s^2 + L / s
@@ -43,6 +48,8 @@ def _arguments():
     parser.add_argument("--h-factor", type=float, default=3.0, help="h in spacings")
     parser.add_argument("--output", default="out/bench_step")
     parser.add_argument("--label", default="", help="a name for these runs in the records")
+    parser.add_argument("--trace-memory", action="store_true",
+                        help="each stage's peak of traced (NumPy and Python) memory")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--petsc", nargs=argparse.REMAINDER, default=[],
                         help="PETSc options for the workers (the rest of the line)")
@@ -105,6 +112,8 @@ def worker(args):
     directory = comm.bcast(tempfile.mkdtemp(prefix="bench_step_") if comm.rank == 0 else None)
     n_target = args.particles[0]
     scene = scaled_scene(n_target, args.h_factor, directory)
+    if args.trace_memory:
+        tracemalloc.start()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     sim = Simulation(comm, scene, output=directory, quiet=True)
     setup = (time.perf_counter() - wall0, time.process_time() - cpu0)
@@ -113,6 +122,7 @@ def worker(args):
         loop_step(sim)
     sim.timers.reset()
     sim.timers.cpu = True
+    sim.timers.memory = args.trace_memory
     iterations, setups = [], []
     comm.Barrier()
     wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -140,10 +150,19 @@ def worker(args):
         pressure_iterations=iterations, pressure_setups=setups,
         peak_rss_bytes=comm.allreduce(peak_rss_bytes()),
         peak_rss_setup_bytes=comm.allreduce(rss_setup), output=output,
-        petsc=" ".join(args.petsc), time=sim.state.time)
+        petsc=" ".join(args.petsc), time=sim.state.time,
+        traced_bytes=_highest_peaks(comm, sim.timers.memory_peaks))
     if comm.rank == 0:
         print("RECORD " + json.dumps(record), flush=True)
         subprocess.run(["rm", "-rf", directory], check=False)
+
+
+def _highest_peaks(comm, peaks):
+    """stage -> [traced bytes at the start, peak] of the rank with the highest peak (collective;
+    empty without --trace-memory)."""
+    names = sorted(set().union(*comm.allgather(set(peaks))))
+    return {name: max(comm.allgather(list(peaks.get(name, (0, 0)))), key=lambda p: p[1])
+            for name in names}
 
 
 def _snapshots(comm, sim, directory, count, prepare_directory):
@@ -169,7 +188,7 @@ def _snapshots(comm, sim, directory, count, prepare_directory):
 def _mpirun(ranks, n, args):
     command = ["--particles", str(n), "--steps", str(args.steps), "--warmup", str(args.warmup),
                "--snapshots", str(args.snapshots), "--h-factor", str(args.h_factor),
-               "--label", args.label]
+               "--label", args.label] + (["--trace-memory"] if args.trace_memory else [])
     if args.petsc:
         command += ["--petsc", *args.petsc]
     return worker_records(__file__, ranks, command, f"N {n:g}, {ranks} ranks")[0]
@@ -198,6 +217,8 @@ def stage_table(record):
     cpu, wall, total = record["stages_cpu_s"], record["stages_wall_s"], record["step_cpu_s"]
     summed = record["stages_cpu_sum_s"]
     untimed = total - sum(cpu.values())
+    traced = record.get("traced_bytes") or {}
+    mib = 2.0 ** 20
     lines = [f"{record['label'] or 'run'}: {record['particles']} particles on "
              f"{record['ranks']} rank(s), {record['steps']} steps after {record['warmup']}; "
              f"{1e6 * record['step_cpu_sum_s'] / record['particles']:.1f} CPU us per particle "
@@ -205,13 +226,20 @@ def stage_table(record):
              f"{record['peak_rss_bytes'] / record['particles'] / 1024:.2f} KiB per particle; "
              f"pressure iterations {record['pressure_iterations']}", "",
              "| stage | CPU s/step (busiest rank) | share | wall s/step (slowest rank) "
-             "| CPU us/particle/step (all ranks) |", "| --- | --- | --- | --- | --- |"]
+             "| CPU us/particle/step (all ranks) |" + (" traced MiB at start | traced peak MiB |"
+                                                      if traced else ""),
+             "| --- | --- | --- | --- | --- |" + (" --- | --- |" if traced else "")]
     for name in sorted(cpu, key=cpu.get, reverse=True):
+        memory = (f" {traced[name][0] / mib:.1f} | {traced[name][1] / mib:.1f} |"
+                  if name in traced else " - | - |") if traced else ""
         lines.append(f"| {name} | {cpu[name]:.4f} | {100 * cpu[name] / total:.1f}% | "
-                     f"{wall[name]:.4f} | {1e6 * summed[name] / record['particles']:.2f} |")
-    lines.append(f"| (untimed) | {untimed:.4f} | {100 * untimed / total:.1f}% | - | - |")
+                     f"{wall[name]:.4f} | {1e6 * summed[name] / record['particles']:.2f} |"
+                     + memory)
+    lines.append(f"| (untimed) | {untimed:.4f} | {100 * untimed / total:.1f}% | - | - |"
+                 + (" - | - |" if traced else ""))
+    step_peak = f" - | {max(p[1] for p in traced.values()) / mib:.1f} |" if traced else ""
     lines.append(f"| **step** | **{total:.4f}** | 100% | **{record['step_wall_s']:.4f}** | "
-                 f"**{1e6 * record['step_cpu_sum_s'] / record['particles']:.2f}** |")
+                 f"**{1e6 * record['step_cpu_sum_s'] / record['particles']:.2f}** |" + step_peak)
     return "\n".join(lines)
 
 

@@ -5,7 +5,7 @@ import numpy as np
 cimport numpy as cnp
 from libc.stdint cimport int64_t, int8_t
 from libc.string cimport memcpy
-from libc.stdint cimport int32_t
+from libc.stdint cimport int32_t, uint8_t
 
 cnp.import_array()
 
@@ -28,6 +28,8 @@ cdef extern from "fpm_kernels.h":
                          const int64_t *ptr, const int32_t *idx, const int8_t *role,
                          const double *normal, double radius, double wall_margin,
                          int8_t *flag) nogil
+    void fpm_count_marked(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
+                          const uint8_t *marked, int64_t *count) nogil
     void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                               int32_t *cols) nogil
     double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
@@ -200,6 +202,22 @@ def wls_quality(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, wei
                               &e[0])
     _check(err)
     return min_eig
+
+
+def count_marked(ptr, idx, Py_ssize_t n_rows, marked):
+    """How many neighbours of each row are marked in the local mask `marked` (int64)."""
+    mask = np.ascontiguousarray(marked, dtype=bool).view(np.uint8)
+    ptr, idx = _csr(ptr, idx, n_rows, mask.shape[0])
+    count = np.zeros(n_rows, dtype=np.int64)
+    if n_rows == 0 or idx.shape[0] == 0:
+        return count
+    cdef int64_t[::1] p = ptr
+    cdef int32_t[::1] j = idx
+    cdef uint8_t[::1] m = mask
+    cdef int64_t[::1] out = count
+    with nogil:
+        fpm_count_marked(n_rows, &p[0], &j[0], &m[0], &out[0])
+    return count
 
 
 def operator_pattern(ptr, idx, Py_ssize_t n_rows):

@@ -533,6 +533,15 @@ int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr
     return FPM_OK;
 }
 
+void fpm_count_marked(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
+                      const uint8_t *marked, int64_t *count) {
+    for (int64_t i = 0; i < n_rows; ++i) {
+        int64_t c = 0;
+        for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) c += marked[idx[k]] != 0;
+        count[i] = c;
+    }
+}
+
 void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
                           int32_t *cols) {
     for (int64_t i = 0; i < n_rows; ++i) {

@@ -60,6 +60,12 @@ int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr
 void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                            const fpm_index *idx, double h, double alpha, double *w);
 
+/* How many neighbours of each row are marked (marked: one 0/1 byte per local particle):
+ * count[i] = sum_k marked[idx[k]] over the row's entries. One pass; NumPy's gather, compress
+ * and bincount took 25-40 ms a call at 1e5 particles, four calls a step. */
+void fpm_count_marked(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
+                      const uint8_t *marked, int64_t *count);
+
 /* The column indices of the derivative operators' CSR layout (each row's neighbours, then the
  * row itself): cols[k + i] = idx[k], cols[ptr[i + 1] + i] = i. */
 void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,

@@ -80,6 +80,17 @@ def test_compiled_operator_pattern_matches_reference():
                           reference.operator_pattern(ptr, idx, 500))
 
 
+def test_compiled_count_marked_matches_reference():
+    x = _cloud(2)
+    ptr, idx = compiled.neighbours(x, 500, 0.1)
+    marked = np.random.default_rng(3).random(len(x)) < 0.3
+    count = compiled.count_marked(ptr, idx, 500, marked)
+    assert count.dtype == np.int64 and 0 < count.sum() < len(idx)
+    assert np.array_equal(count, reference.count_marked(ptr, idx, 500, marked))
+    rows = np.repeat(np.arange(500), np.diff(ptr))
+    assert np.array_equal(count, np.bincount(rows, weights=marked[idx], minlength=500))
+
+
 def test_compiled_poisson_rows_match_reference():
     x = _cloud(2)
     h = 0.12

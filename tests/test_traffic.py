@@ -87,3 +87,32 @@ def test_timers_read_the_cpu_clock_only_when_asked(comm, monkeypatch):
     with timers("work"):
         sum(range(10000))
     assert len(readings) == 2 and timers.cpu_seconds["work"] >= 0
+
+
+def test_timers_peak_of_traced_memory_per_stage(comm):
+    """With `memory` (tracemalloc tracing) a stage records its block's peak above its start, an
+    enclosing stage the peak of its inner ones too; without it, nothing."""
+    import tracemalloc
+
+    def stages(timers):
+        with timers("outer"):
+            with timers("inner"):
+                big = np.ones(4_000_000)  # 32 MB, gone at once
+                del big
+            kept = np.ones(1_000_000)  # 8 MB, held to the end of outer
+        return kept
+
+    quiet = StageTimers()
+    stages(quiet)
+    assert quiet.memory_peaks == {}
+    tracemalloc.start()
+    try:
+        timers = StageTimers()
+        timers.memory = True
+        stages(timers)
+    finally:
+        tracemalloc.stop()
+    (inner_start, inner_peak), (outer_start, outer_peak) = (timers.memory_peaks["inner"],
+                                                            timers.memory_peaks["outer"])
+    assert 32e6 <= inner_peak - inner_start < 33e6
+    assert 32e6 <= outer_peak - outer_start < 41e6  # the inner's array, before the kept one

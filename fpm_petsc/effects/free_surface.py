@@ -72,8 +72,7 @@ class FreeSurface(Part):
         state.arrays["free_surface"] = surface
         state.arrays["normal"] = np.where(surface[:, None], normals,
                                           np.where(fluid[:, None], 0.0, state["normal"]))
-        nbrs = view.neighbours
-        view.leave_out(across_surface(view.x, nbrs.rows(), nbrs.idx, view.fluid_l,
+        view.leave_out(across_surface(view.x, view.neighbours, view.fluid_l,
                                       view.extend(surface), view.extend(state["normal"])))
 
     def _detection_groups(self, state, candidates, view):

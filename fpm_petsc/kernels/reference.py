@@ -96,6 +96,12 @@ def wls_quality(points, ptr, idx, n_rows, h, alpha, weights=None):
     return wls_derivatives(points, ptr, idx, n_rows, h, alpha, np.inf)[1]
 
 
+def count_marked(ptr, idx, n_rows, marked):
+    """How many neighbours of each row are marked in the local mask `marked` (int64)."""
+    rows = np.repeat(np.arange(n_rows), np.diff(ptr))
+    return np.bincount(rows[np.asarray(marked, dtype=bool)[idx]], minlength=n_rows)
+
+
 def operator_pattern(ptr, idx, n_rows):
     """int32 column indices of the derivative operators' CSR layout: each row's neighbours,
     then the row itself."""
