@@ -627,20 +627,36 @@ static double pseudo_angle(double x, double y) {
 
 typedef struct { double start, end; } Arc; /* pseudo-angles, start in [0, TURN), end > start */
 
-/* 1 when the arcs leave a gap on the circle. */
-static int arcs_leave_gap(Arc *arcs, int64_t n) {
+#define ARC_BUCKETS 64 /* of the pseudo-angle's range, for the arcs' counting sort */
+
+/* The bucket of a start in [0, TURN) (0 for anything else, NaN included). */
+static int arc_bucket(double start) {
+    const double b = start * (ARC_BUCKETS / TURN);
+    return b > 0.0 ? (b < ARC_BUCKETS ? (int)b : ARC_BUCKETS - 1) : 0;
+}
+
+/* 1 when the arcs leave a gap on the circle; `sorted` is scratch of n arcs. The arcs are put in
+ * order of their start by a counting sort into ARC_BUCKETS buckets, then an insertion sort that
+ * moves each within its bucket: an interior particle's hundred-odd arcs took a hundred-odd
+ * squared moves with the insertion sort alone. */
+static int arcs_leave_gap(const Arc *arcs, int64_t n, Arc *sorted) {
     double reach = 0.0; /* covered from 0 on by arcs wrapping past TURN */
-    for (int64_t k = 0; k < n; ++k)
+    int64_t first[ARC_BUCKETS + 1] = {0};
+    for (int64_t k = 0; k < n; ++k) {
         if (arcs[k].end > TURN && arcs[k].end - TURN > reach) reach = arcs[k].end - TURN;
-    for (int64_t k = 1; k < n; ++k) { /* insertion sort by start: a few dozen arcs */
-        const Arc a = arcs[k];
+        first[arc_bucket(arcs[k].start) + 1] += 1;
+    }
+    for (int b = 0; b < ARC_BUCKETS; ++b) first[b + 1] += first[b];
+    for (int64_t k = 0; k < n; ++k) sorted[first[arc_bucket(arcs[k].start)]++] = arcs[k];
+    for (int64_t k = 1; k < n; ++k) { /* within the buckets */
+        const Arc a = sorted[k];
         int64_t m = k;
-        for (; m > 0 && arcs[m - 1].start > a.start; --m) arcs[m] = arcs[m - 1];
-        arcs[m] = a;
+        for (; m > 0 && sorted[m - 1].start > a.start; --m) sorted[m] = sorted[m - 1];
+        sorted[m] = a;
     }
     for (int64_t k = 0; k < n; ++k) {
-        if (arcs[k].start > reach) return 1;
-        if (arcs[k].end > reach) reach = arcs[k].end;
+        if (sorted[k].start > reach) return 1;
+        if (sorted[k].end > reach) reach = sorted[k].end;
         if (reach >= TURN) return 0;
     }
     return reach < TURN;
@@ -650,7 +666,7 @@ int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const
                      const fpm_index *idx, const int8_t *role, const double *normal,
                      double radius, double wall_margin, int8_t *flag) {
     int64_t cap = 64;
-    Arc *arcs = malloc((size_t)cap * sizeof(Arc));
+    Arc *arcs = malloc((size_t)(2 * cap) * sizeof(Arc)); /* the arcs, then the sort's scratch */
     if (!arcs) return FPM_ERR_NOMEM;
     for (int64_t r = 0; r < n_rows; ++r) {
         const int64_t i = rows[r];
@@ -685,7 +701,7 @@ int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const
             if (end < start || (end == start && ch < 0.0)) end += TURN; /* past angle 0 */
             if (n == cap) {
                 cap *= 2;
-                Arc *grown = realloc(arcs, (size_t)cap * sizeof(Arc));
+                Arc *grown = realloc(arcs, (size_t)(2 * cap) * sizeof(Arc));
                 if (!grown) { free(arcs); return FPM_ERR_NOMEM; }
                 arcs = grown;
             }
@@ -693,7 +709,7 @@ int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const
             arcs[n].end = end;
             ++n;
         }
-        flag[r] = (int8_t)(!covered && arcs_leave_gap(arcs, n));
+        flag[r] = (int8_t)(!covered && arcs_leave_gap(arcs, n, arcs + cap));
     }
     free(arcs);
     return FPM_OK;
