@@ -12,8 +12,9 @@ from .taylor import monomials, weight
 def _csr_from_lists(rows):
     ptr = np.zeros(len(rows) + 1, dtype=np.int64)
     ptr[1:] = np.cumsum([len(r) for r in rows])
-    idx = np.concatenate([np.asarray(r, dtype=np.int64) for r in rows]) if rows else np.zeros(0, np.int64)
-    return ptr, idx.astype(np.int64)
+    idx = np.concatenate([np.asarray(r, dtype=np.int32) for r in rows]) if rows else \
+        np.zeros(0, np.int32)
+    return ptr, idx.astype(np.int32)  # 32-bit local indices, as the compiled kernels
 
 
 def neighbours(points, n_query, radius):
