@@ -169,6 +169,21 @@ def test_compiled_free_surface_test_matches_reference(wall_margin):
     assert not ((fluid[:, 1] < 0.04) & (np.abs(fluid[:, 0] - 0.5) < 0.3) & got.astype(bool)).any()
 
 
+def test_compiled_free_surface_test_matches_reference_on_a_random_cloud():
+    """Uniform random points (gaps of every size, inside too): the compiled test's first pass
+    over the nearer neighbours alone decides only rows it covers; the flags are the
+    reference's."""
+    x = np.random.default_rng(5).random((700, 2))
+    role = np.ones(len(x), np.int8)
+    radius = 0.045
+    rows = np.arange(0, len(x), 2)
+    ptr, idx = compiled.neighbours_of(x, x[rows], 2 * radius)
+    got = compiled.free_surface(x, rows, ptr, idx, role, np.zeros((len(x), 2)), radius)
+    want = reference.free_surface(x, rows, ptr, idx, role, np.zeros((len(x), 2)), radius)
+    np.testing.assert_array_equal(got, want)
+    assert 0.1 < got.mean() < 0.9  # both outcomes, many of each
+
+
 def test_compiled_gauss_seidel_sweep_matches_reference():
     x = _cloud(2)
     h = 0.12
