@@ -213,7 +213,8 @@ def surface_length(state, view):
     surface_l = view.extend(state["free_surface"]) & view.fluid_l
     normal_l = view.extend(state["normal"])
     nbrs = view.neighbours
-    pairs = np.flatnonzero(surface_l[nbrs.rows()] & surface_l[nbrs.idx])  # the few entries
+    of_surface, _ = nbrs.entries(np.flatnonzero(surface_l[:nbrs.n_rows]))  # the few rows
+    pairs = of_surface[surface_l[nbrs.idx[of_surface]]]
     rows, idx = nbrs.rows()[pairs], nbrs.idx[pairs]
     n_i = normal_l[rows]
     d = view.x[idx] - view.x[rows]

@@ -19,15 +19,23 @@ def detect(x_local, rows, blocks, walls, wall_normal, radius, wall_margin=0.0,
            backend="compiled"):
     """Flags (bool per row) of the particles x_local[rows] on the free surface: a circle of
     `radius` (beta h) with the particle on its rim holds no blocking (fluid) particle and has its
-    centre on the fluid side of the walls, at least wall_margin from their lines (local)."""
+    centre on the fluid side of the walls, at least wall_margin from their lines (local).
+    First with the neighbours within the radius alone (a quarter of those within 2 radii, which
+    can block): a row they cover is inside, whatever the farther ones; the rows they leave open
+    are tested again with every neighbour within 2 radii."""
     rows = np.asarray(rows, dtype=np.int64)
     role = np.zeros(len(x_local), dtype=np.int8)
     role[blocks] = 1
     role[walls] = 2
     k = kernels(backend)
-    ptr, idx = k.neighbours_of(x_local, x_local[rows], 2.0 * radius)
-    return k.free_surface(x_local, rows, ptr, idx, role, wall_normal, radius,
-                          wall_margin).astype(bool)
+    ptr, idx = k.neighbours_of(x_local, x_local[rows], radius)
+    flags = k.free_surface(x_local, rows, ptr, idx, role, wall_normal, radius, wall_margin)
+    open_rows = rows[flags.astype(bool)]
+    if len(open_rows):
+        ptr, idx = k.neighbours_of(x_local, x_local[open_rows], 2.0 * radius)
+        flags[flags.astype(bool)] = k.free_surface(x_local, open_rows, ptr, idx, role,
+                                                   wall_normal, radius, wall_margin)
+    return flags.astype(bool)
 
 
 def facing_particles(x_local, rows, normals, others_local, distance, condition=None):

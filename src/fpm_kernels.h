@@ -115,7 +115,8 @@ int fpm_nearest_segment(int64_t n, const double *x, int64_t n_seg, const double 
  * side of the tangent lines of those with role 2 (walls, with outward unit normals), at least
  * wall_margin inside, so that a contact-line particle a spacing above a wall can still be
  * found; role 0 is ignored.
- * Neighbours should be listed within 2 * radius. */
+ * Neighbours should be listed within 2 * radius; a shorter list (surface.detect's first,
+ * within the radius) gives 0 only where the listed ones cover the circle, so that 0 holds. */
 int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const int64_t *ptr,
                      const fpm_index *idx, const int8_t *role, const double *normal,
                      double radius, double wall_margin, int8_t *flag);
