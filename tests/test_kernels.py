@@ -91,6 +91,19 @@ def test_compiled_count_marked_matches_reference():
     assert np.array_equal(count, np.bincount(rows, weights=marked[idx], minlength=500))
 
 
+def test_wide_indices_are_checked_before_the_32_bit_cast():
+    # The kernels take 32-bit local indices: an int64 list with an index beyond the points (or
+    # one that would wrap to a valid index in 32 bits) is refused, not cast.
+    x = _cloud(2)
+    ptr, idx = compiled.neighbours(x, 50, 0.1)
+    assert idx.dtype == np.int32
+    for bad in (len(x), 2 ** 32 + 3, -1):
+        wide = idx[:ptr[50]].astype(np.int64)
+        wide[0] = bad
+        with pytest.raises(ValueError, match="out of range"):
+            compiled.count_marked(ptr[:51], wide, 50, np.ones(len(x), bool))
+
+
 def test_compiled_poisson_rows_match_reference():
     x = _cloud(2)
     h = 0.12
