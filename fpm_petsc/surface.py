@@ -29,13 +29,14 @@ def detect(x_local, rows, blocks, walls, wall_normal, radius, wall_margin=0.0,
     role[walls] = 2
     k = kernels(backend)
     ptr, idx = k.neighbours_of(x_local, x_local[rows], radius)
-    flags = k.free_surface(x_local, rows, ptr, idx, role, wall_normal, radius, wall_margin)
-    open_rows = rows[flags.astype(bool)]
-    if len(open_rows):
-        ptr, idx = k.neighbours_of(x_local, x_local[open_rows], 2.0 * radius)
-        flags[flags.astype(bool)] = k.free_surface(x_local, open_rows, ptr, idx, role,
-                                                   wall_normal, radius, wall_margin)
-    return flags.astype(bool)
+    flags = k.free_surface(x_local, rows, ptr, idx, role, wall_normal, radius,
+                           wall_margin).astype(bool)
+    still_open = np.flatnonzero(flags)
+    if len(still_open):
+        ptr, idx = k.neighbours_of(x_local, x_local[rows[still_open]], 2.0 * radius)
+        flags[still_open] = k.free_surface(x_local, rows[still_open], ptr, idx, role,
+                                           wall_normal, radius, wall_margin)
+    return flags
 
 
 def facing_particles(x_local, rows, normals, others_local, distance, condition=None):

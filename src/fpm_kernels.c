@@ -662,25 +662,22 @@ static int arcs_leave_gap(const Arc *arcs, int64_t n, Arc *sorted) {
     return reach < TURN;
 }
 
-/* The arcs of row r's neighbours that block a test circle (a blocking particle: the circles
- * through x_i that contain x_j; a wall: the circles centred beyond its tangent line moved
- * wall_margin into the fluid), of the blocking particles nearer than sqrt(reach2) only, into
- * *arcs (capacity *cap, the same again for the sort's scratch); returns their number, -1 when
- * a wall blocks every centre, -2 out of memory. Each blocks the centres
- * c = x_i + radius (cos t, sin t) with t within `half` of the direction u: cos(half) = ch, the
- * arc's ends u turned by -half, +half. */
+/* The arcs of particle i's listed neighbours (entries k0 to k1) that block a test circle (a
+ * blocking particle: the circles through x_i that contain x_j; a wall: the circles centred
+ * beyond its tangent line moved wall_margin into the fluid) into *arcs (capacity *cap, the same
+ * again for the sort's scratch); returns their number, -1 when a wall blocks every centre, -2
+ * out of memory. Each blocks the centres c = x_i + radius (cos t, sin t) with t within `half`
+ * of the direction u: cos(half) = ch, the arc's ends u turned by -half, +half. */
 static int64_t row_arcs(int64_t i, int64_t k0, int64_t k1, const double *x, const fpm_index *idx,
                         const int8_t *role, const double *normal, double radius,
-                        double wall_margin, double reach2, Arc **arcs, int64_t *cap) {
+                        double wall_margin, Arc **arcs, int64_t *cap) {
     int64_t n = 0;
     for (int64_t k = k0; k < k1; ++k) {
         const int64_t j = idx[k];
         const double dx = x[2 * j] - x[2 * i], dy = x[2 * j + 1] - x[2 * i + 1];
         double ux, uy, ch;
         if (role[j] == 1) {
-            const double d2 = dx * dx + dy * dy;
-            if (d2 >= reach2) continue;
-            const double d = sqrt(d2);
+            const double d = sqrt(dx * dx + dy * dy);
             if (d >= 2.0 * radius || d <= 1e-12 * radius) continue;
             ux = dx / d;
             uy = dy / d;
@@ -718,21 +715,11 @@ int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const
     int64_t cap = 64;
     Arc *arcs = malloc((size_t)(2 * cap) * sizeof(Arc)); /* the arcs, then the sort's scratch */
     if (!arcs) return FPM_ERR_NOMEM;
-    /* First the blocking particles nearer than the radius (arcs of 120 degrees and more, a
-     * quarter of the list): where they cover the circle, so do all, and the row is not on the
-     * surface (most rows tested lie inside, near the surface); else every neighbour. */
-    const double passes[2] = {radius * radius, 4.0 * radius * radius};
     for (int64_t r = 0; r < n_rows; ++r) {
-        const int64_t i = rows[r];
-        int gap = 0;
-        for (int pass = 0; pass < 2; ++pass) {
-            const int64_t n = row_arcs(i, ptr[r], ptr[r + 1], x, idx, role, normal, radius,
-                                       wall_margin, passes[pass], &arcs, &cap);
-            if (n == -2) { free(arcs); return FPM_ERR_NOMEM; }
-            gap = n >= 0 && arcs_leave_gap(arcs, n, arcs + cap);
-            if (!gap) break;
-        }
-        flag[r] = (int8_t)gap;
+        const int64_t n = row_arcs(rows[r], ptr[r], ptr[r + 1], x, idx, role, normal, radius,
+                                   wall_margin, &arcs, &cap);
+        if (n == -2) { free(arcs); return FPM_ERR_NOMEM; }
+        flag[r] = (int8_t)(n >= 0 && arcs_leave_gap(arcs, n, arcs + cap));
     }
     free(arcs);
     return FPM_OK;

@@ -183,9 +183,11 @@ def test_compiled_free_surface_test_matches_reference(wall_margin):
 
 
 def test_compiled_free_surface_test_matches_reference_on_a_random_cloud():
-    """Uniform random points (gaps of every size, inside too): the compiled test's first pass
-    over the nearer neighbours alone decides only rows it covers; the flags are the
-    reference's."""
+    """Uniform random points (gaps of every size, inside too): the compiled test's flags are the
+    reference's, and so are surface.detect's, which tests the neighbours within the radius
+    first and lists those within 2 radii only for the rows they leave open."""
+    from fpm_petsc.surface import detect
+
     x = np.random.default_rng(5).random((700, 2))
     role = np.ones(len(x), np.int8)
     radius = 0.045
@@ -195,6 +197,9 @@ def test_compiled_free_surface_test_matches_reference_on_a_random_cloud():
     want = reference.free_surface(x, rows, ptr, idx, role, np.zeros((len(x), 2)), radius)
     np.testing.assert_array_equal(got, want)
     assert 0.1 < got.mean() < 0.9  # both outcomes, many of each
+    split = detect(x, rows, np.ones(len(x), bool), np.zeros(len(x), bool), np.zeros((len(x), 2)),
+                   radius)
+    np.testing.assert_array_equal(split, want.astype(bool))
 
 
 def test_compiled_gauss_seidel_sweep_matches_reference():
