@@ -145,16 +145,19 @@ class PoissonRows:
         return np.where(self.row_kind == DIRICHLET, dirichlet, d)
 
 
-def poisson_rows(x_local, neighbours, h, row_kind, normal, alpha=DEFAULT_ALPHA,
+def poisson_rows(x_local, neighbours, h, row_kind, normal, alpha=DEFAULT_ALPHA, weights=None,
                  backend="compiled"):
     """The WLS Poisson rows of the owned particles (local). row_kind: INTERIOR, NEUMANN or
-    DIRICHLET per owned particle; normal: (n_owned, dim) outward unit normals (NEUMANN rows)."""
+    DIRICHLET per owned particle; normal: (n_owned, dim) outward unit normals (NEUMANN rows);
+    weights: each entry's (the lists' own by default)."""
     x_local = np.ascontiguousarray(x_local, dtype=np.float64)
     n = neighbours.n_rows
     row_kind = np.asarray(row_kind, dtype=np.int8)
+    if weights is None:
+        weights = neighbours.weights(x_local, h, alpha, backend)
     coef, c_lap, c_neu = kernels(backend).wls_poisson(
         x_local, neighbours.ptr, neighbours.idx, n, float(h), float(alpha), normal, row_kind,
-        weights=neighbours.weights(x_local, h, alpha, backend))
+        weights=weights)
     coupling = sp.csr_matrix((coef, neighbours.idx, neighbours.ptr), shape=(n, len(x_local)))
     return PoissonRows(coupling=coupling, c_lap=c_lap, c_neu=c_neu, row_kind=row_kind, h=float(h))
 
@@ -176,7 +179,6 @@ def fit_values(x_local, neighbours, h, alpha=DEFAULT_ALPHA, rows=None, among=Non
     weights = neighbours.weights(x_local, h, alpha, backend)
     if among is not None:
         weights = np.where(among[neighbours.idx], weights, 0.0)
-    coef, _, _ = kernels(backend).wls_poisson(
-        x_local, neighbours.ptr, neighbours.idx, n, float(h), float(alpha),
-        np.zeros((n, x_local.shape[1])), kind, weights=weights)
-    return sp.csr_matrix((coef, neighbours.idx, neighbours.ptr), shape=(n, len(x_local)))
+    fit = poisson_rows(x_local, neighbours, h, kind, np.zeros((n, x_local.shape[1])),
+                       alpha=alpha, weights=weights, backend=backend)
+    return fit.coupling
