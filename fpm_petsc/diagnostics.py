@@ -213,8 +213,7 @@ def surface_length(state, view):
     surface_l = view.extend(state["free_surface"]) & view.fluid_l
     normal_l = view.extend(state["normal"])
     nbrs = view.neighbours
-    of_surface, _ = nbrs.entries(np.flatnonzero(surface_l[:nbrs.n_rows]))  # the few rows
-    pairs = of_surface[surface_l[nbrs.idx[of_surface]]]
+    pairs = nbrs.entries_to(surface_l[:nbrs.n_rows], surface_l)  # the few rows' entries
     rows, idx = nbrs.rows()[pairs], nbrs.idx[pairs]
     n_i = normal_l[rows]
     d = view.x[idx] - view.x[rows]

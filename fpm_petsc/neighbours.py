@@ -43,6 +43,13 @@ class Neighbours:
         starts = np.cumsum(counts) - counts
         return self.ptr[rows][owner] + np.arange(counts.sum()) - starts[owner], owner
 
+    def entries_to(self, rows, marked):
+        """The positions in idx, in order, of the entries of the owned particles `rows` (a
+        mask) whose neighbour is marked in the local mask `marked`: the rows' own entries
+        alone, without a pass over every entry."""
+        entries, _ = self.entries(np.flatnonzero(rows))
+        return entries[marked[self.idx[entries]]]
+
     def count_marked(self, marked, backend="compiled"):
         """How many neighbours of each owned particle are marked in the local mask `marked`
         (int64)."""
@@ -50,7 +57,7 @@ class Neighbours:
 
     def nearest(self, x_local, keep):
         """(neighbour, distance) of each owned particle's nearest neighbour among the entries
-        marked in `keep` (a mask over idx): its local index (the first listed of equally near
+        marked in `keep` (a mask over idx, or their positions in order): its local index (the first listed of equally near
         ones) and the distance; -1 and inf where none is marked."""
         rows, idx = self.rows()[keep], self.idx[keep]
         d2 = ((x_local[idx] - x_local[rows]) ** 2).sum(axis=1)
@@ -77,8 +84,8 @@ class Neighbours:
         return w
 
     def subset(self, keep):
-        """The lists with only the entries where `keep` (a mask over idx) is True (with the
-        weights computed so far)."""
+        """The lists with only the entries where `keep` (a mask over idx, or their positions in
+        order) is True (with the weights computed so far)."""
         rows = self.rows()[keep]
         ptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=self.n_rows))])
         kept = Neighbours(ptr=ptr.astype(self.ptr.dtype), idx=self.idx[keep], radius=self.radius)

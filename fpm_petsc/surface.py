@@ -116,15 +116,12 @@ def moment_normals(x_local, neighbours, fluid_local, h, alpha=6.0, rows=None):
     """Unit vectors pointing away from the weighted mean of each owned particle's fluid
     neighbours, n_i = -sum_j w_ij (x_j - x_i) / |...| (zero where that sum vanishes), of the
     owned particles of the mask `rows` (all by default; zero elsewhere)."""
-    if rows is None:
-        row_of, idx = neighbours.rows(), neighbours.idx
-    else:  # the rows' own entries, in the lists' order (the sums as over all entries)
-        entries, owner = neighbours.entries(np.flatnonzero(rows))
-        row_of, idx = np.flatnonzero(rows)[owner], neighbours.idx[entries]
-    keep = fluid_local[idx]
-    d = x_local[idx[keep]] - x_local[row_of[keep]]
+    keep = fluid_local[neighbours.idx] if rows is None else \
+        neighbours.entries_to(rows, fluid_local)  # the rows' own entries, in the lists' order
+    row_of, idx = neighbours.rows()[keep], neighbours.idx[keep]
+    d = x_local[idx] - x_local[row_of]
     w = weight((d * d).sum(axis=1) / h ** 2, alpha)
-    m = -np.stack([np.bincount(row_of[keep], weights=w * d[:, a], minlength=neighbours.n_rows)
+    m = -np.stack([np.bincount(row_of, weights=w * d[:, a], minlength=neighbours.n_rows)
                    for a in range(x_local.shape[1])], axis=1)
     length = np.linalg.norm(m, axis=1)
     return np.where(length[:, None] > 0, m / np.maximum(length, 1e-300)[:, None], 0.0)

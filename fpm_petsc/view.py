@@ -127,10 +127,7 @@ class LocalView:
         nbrs = self.neighbours
         if rows is None:
             return nbrs.subset(self.fluid_l[nbrs.idx])
-        entries, _ = nbrs.entries(np.flatnonzero(rows))  # the rows' own entries alone
-        keep = np.zeros(len(nbrs.idx), dtype=bool)
-        keep[entries[self.fluid_l[nbrs.idx[entries]]]] = True
-        return nbrs.subset(keep)
+        return nbrs.subset(nbrs.entries_to(rows, self.fluid_l))
 
     def fluid_fit(self, h, alpha, stencil_quality, weak):
         """The FluidFit of this view's owned fluid particles (computed once): rows whose fluid

@@ -46,10 +46,8 @@ def reached_by_fluid(state, view, spacing):
     wall particle with no fluid within h is not reached (nor covered_by_fluid)."""
     surface_l = view.extend(state["free_surface"])
     nbrs = view.neighbours
-    of_walls, _ = nbrs.entries(np.flatnonzero(state["kind"] == WALL))
-    keep = np.zeros(len(nbrs.idx), dtype=bool)
-    keep[of_walls[view.fluid_l[nbrs.idx[of_walls]]]] = True
-    nearest, distance = nbrs.nearest(view.x, keep)
+    nearest, distance = nbrs.nearest(view.x, nbrs.entries_to(state["kind"] == WALL,
+                                                              view.fluid_l))
     return (nearest >= 0) & ((distance < WALL_CONTACT * spacing) | ~surface_l[nearest])
 
 
