@@ -160,8 +160,9 @@ def worker(args):
 def _highest_peaks(comm, peaks):
     """stage -> [traced bytes at the start, peak] of the rank with the highest peak (collective;
     empty without --trace-memory)."""
-    names = sorted(set().union(*comm.allgather(set(peaks))))
-    return {name: max(comm.allgather(list(peaks.get(name, (0, 0)))), key=lambda p: p[1])
+    every = comm.allgather(peaks)
+    names = sorted(set().union(*every))
+    return {name: list(max((p.get(name, (0, 0)) for p in every), key=lambda p: p[1]))
             for name in names}
 
 
