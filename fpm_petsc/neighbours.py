@@ -57,8 +57,8 @@ class Neighbours:
 
     def nearest(self, x_local, keep):
         """(neighbour, distance) of each owned particle's nearest neighbour among the entries
-        marked in `keep` (a mask over idx, or their positions in order): its local index (the first listed of equally near
-        ones) and the distance; -1 and inf where none is marked."""
+        marked in `keep` (a mask over idx, or their positions in order): its local index (the
+        first listed of equally near ones) and the distance; -1 and inf where none is marked."""
         rows, idx = self.rows()[keep], self.idx[keep]
         d2 = ((x_local[idx] - x_local[rows]) ** 2).sum(axis=1)
         order = np.lexsort((d2, rows))  # each row's entries, nearest first
