@@ -1,8 +1,8 @@
 """The per-step rows of diagnostics.csv (docs/scenes.md), reduced over all ranks.
 
-The volume is the area of the fluid's Delaunay triangles (fluid_triangles), the skin of half
-a spacing beyond the free-surface particles and a spacing squared for a particle in none
-(fluid_volume). Each particle carries its mass m_i
+The volume is the area of the fluid's Delaunay triangles (fluid_triangles), the skin beyond
+the free-surface particles (the outer half of each one's cell of a spacing squared) and a spacing
+squared for a particle in none (fluid_volume). Each particle carries its mass m_i
 (start.weigh: rho times its own first volume, particle_volumes: its Voronoi share of them;
 particle management moves mass between particles and keeps the total). With them:
 
@@ -96,8 +96,7 @@ def geometry(comm, state, view, spacing):
     part of the particles in no triangle (fluid_volume; not a column: the health check's
     scattered cloud) (collective)."""
     triangles, areas = fluid_triangles(state, view, spacing)
-    edges = surface_edges(state, view, triangles)
-    volume, lone = fluid_volume(comm, state, view, triangles, areas, edges, spacing)
+    volume, lone = fluid_volume(comm, state, view, triangles, areas, spacing)
     return {"volume": volume, "lone_volume": lone}
 
 
@@ -181,25 +180,6 @@ def _share_above(d, level):
                      [1.0, 0.0, 1.0 - below_mid], above_mid)
 
 
-def surface_edges(state, view, triangles):
-    """The free surface as the local edges between two fluid particles that belong to one fluid
-    triangle only: (first ends, second ends (local indices), lengths, counted here: the lower-id
-    end is owned)."""
-    if not len(triangles):
-        empty = np.zeros(0, dtype=np.int64)
-        return empty, empty, np.zeros(0), np.zeros(0, dtype=bool)
-    pairs = triangles[:, list(_EDGES)].reshape(-1, 2)  # the local ends of every edge
-    ends = np.sort(view.ids[pairs], axis=1)  # the same edge, either way round
-    keys = ends[:, 0] * (int(ends[:, 1].max()) + 1) + ends[:, 1]  # one integer per edge
-    _, first, count = np.unique(keys, return_index=True, return_counts=True)
-    edge = pairs[first[count == 1]]
-    edge = edge[view.fluid_l[edge].all(axis=1)]
-    ids = view.ids[edge]
-    low = np.where(ids[:, 0] < ids[:, 1], edge[:, 0], edge[:, 1])
-    length = np.linalg.norm(view.x[edge[:, 0]] - view.x[edge[:, 1]], axis=1)
-    return edge[:, 0], edge[:, 1], length, low < state.n
-
-
 def surface_length(state, view):
     """This rank's share of the free surface's length, sum_i (d_i^+ + d_i^-) / 2 over the owned
     free-surface particles: d^+- the distance to the nearest free-surface neighbour j on either
@@ -232,24 +212,29 @@ def surface_length(state, view):
     return 0.5 * length
 
 
-def fluid_volume(comm, state, view, triangles, areas, edges, spacing):
+def fluid_volume(comm, state, view, triangles, areas, spacing):
     """(the fluid's volume, its lone particles' part): the area of the fluid triangles (each
     counted by the owner of its lowest-id corner; of those with a boundary corner, the
-    boundary_share) and the skin of half a spacing that the free-surface particles stand for
-    beyond their own centres, spacing / 2 times the free surface's length, and spacing^2 for
-    each fluid particle in no fluid triangle (a droplet of one particle, a filament one
-    particle thick: 68 of the 1,621 particles of the rotating square's arms at omega t = 8
-    counted nothing before) (collective). Without the skin, two surfaces that meet added the
-    width of the gap between them at once (3.4% of two colliding unit blocks)."""
+    boundary_share), the skin beyond the free surface and spacing^2 for each fluid particle in
+    no fluid triangle (a droplet of one particle, a filament one particle thick: 68 of the
+    1,621 particles of the rotating square's arms at omega t = 8 counted nothing before)
+    (collective). The skin is the outer half of each free-surface particle's cell of
+    spacing^2, spacing^2 / 2 a particle (in a fluid triangle): the cells keep their area as
+    the surface stretches, so an area-preserving stretch keeps the skin, where half a spacing
+    times the surface's length grew with the length (+1.72% for a lattice disk stretched to
+    an aspect ratio of 2.7, docs/design-notes.md, "The volume measure"). Without a skin, two
+    surfaces that meet added the width of the gap between them at once (3.4% of two colliding
+    unit blocks)."""
     lowest = triangles[np.arange(len(triangles)), np.argmin(view.ids[triangles], axis=1)]
-    skin = 0.5 * spacing * edges[2][edges[3]].sum()
     share = boundary_share(view.x[triangles], view.fluid_l[triangles], view.normal[triangles],
                            spacing)
     in_triangle = np.zeros(len(view.x), dtype=bool)
     in_triangle[triangles[view.fluid_l[triangles]]] = True
-    lone = np.count_nonzero(view.fluid_l[:state.n] & ~in_triangle[:state.n])  # owned ones
-    sums = global_sum(comm, np.array([(share * areas)[lowest < state.n].sum() + skin,
-                                      lone * spacing ** 2]))
+    fluid = view.fluid_l[:state.n]  # the owned ones
+    lone = np.count_nonzero(fluid & ~in_triangle[:state.n])
+    skin = np.count_nonzero(fluid & in_triangle[:state.n] & state["free_surface"])
+    sums = global_sum(comm, np.array([(share * areas)[lowest < state.n].sum()
+                                      + 0.5 * spacing ** 2 * skin, lone * spacing ** 2]))
     return sums[0] + sums[1], sums[1]
 
 

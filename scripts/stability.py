@@ -394,9 +394,10 @@ def patch_checks(scene, d, snaps, summary, directory):
 
 def rest_checks(scene, d, snaps, summary, directory):
     """A drop at rest: the mean pressure within 1% of sigma / R at every step (R from the
-    scene's area: the measured volume counts the surface's half-spacing skin), the spurious currents not growing (the largest speed of the last 1,000
-    steps below that of the first 1,000), and the free-surface count steady (it changes on fewer
-    than 1% of the steps, by at most 2 particles from its first value)."""
+    scene's area: the measured volume counts the surface particles' skin), the spurious
+    currents not growing (the largest speed of the last 1,000 steps below that of the first
+    1,000), and the free-surface count steady (it changes on fewer than 1% of the steps, by at
+    most 2 particles from its first value)."""
     sigma = scene.fluid["surface_tension"]
     radius = equivalent_radius(scene)
     dev = np.abs(d["mean_pressure"] / (sigma / radius) - 1)
@@ -591,8 +592,8 @@ CHECKS_TEXT = """\
   velocities and pressures.
 - **behind a wall**: fluid particles on the wrong side (the side of the nearest segment) of a
   wall's polyline, in every snapshot.
-- **volume**: the largest `|V / V_0 - 1|` of `diagnostics.csv` (the measured Delaunay volume)
-  below 2%.
+- **volume**: the largest `|V / V_0 - 1|` of `diagnostics.csv` (the measured Delaunay volume
+  with the surface particles' skin, docs/scenes.md) below 2%.
 - **momentum** (no walls, inflow, outflow or gravity): the largest `|P - P_0|` below 1% of
   `P_ref`, the largest momentum of one body at t = 0 (or, where that is 0, `sqrt(M K_max / 2)`:
   half the fluid against the other half with the largest kinetic energy of the run); **angular

@@ -113,6 +113,30 @@ def test_a_lattice_box_has_one_volume_on_any_number_of_ranks(comm):
         pytest.approx(1.2, rel=1e-9)
 
 
+@pytest.mark.parametrize("body", [None, BOX.format(lo=-0.5, hi=0.5)])
+def test_an_area_preserving_stretch_keeps_the_volume(comm, body):
+    """The lattice disk of R = 1 and the box, their particles moved by x -> (x e^s, y e^-s) to
+    an aspect ratio e^(2 s) of 2.7 and 4.1 (no solver; the exact area stays): the volume stays
+    to 1e-9 on any number of ranks, where the old skin of half a spacing times the surface's
+    length grew with the length (+1.72% and +3.39% for the disk, +2.13% and +4.25% for the
+    box)."""
+    text = drop_text(**({} if body is None else {"body": body}))
+    volumes, lengths = [], []
+    for s in (0.0, 0.5, 0.7):
+        sim = Simulation(comm, parse(text, "stretch.toml"), quiet=True)
+        state = sim.state
+        fluid = state["kind"] == FLUID
+        state.arrays["x"][fluid] *= np.exp([s, -s])
+        view, _, _ = sim.stepper.geometry(state, stencils=False)
+        row = measure(comm, state, view, sim.physics, sigma=1.0)
+        view.destroy()
+        volumes.append(row["volume"])
+        lengths.append(row["surface_energy"])
+    assert lengths[2] > 1.25 * lengths[0]  # the outline is 25% longer or more
+    assert volumes[1] == pytest.approx(volumes[0], rel=1e-9)
+    assert volumes[2] == pytest.approx(volumes[0], rel=1e-9)
+
+
 def test_a_lone_droplet_counts_its_own_square(comm):
     """A fluid particle in no fluid triangle (a droplet of one particle thrown off a splash, a
     filament one particle thick) counts spacing^2: the box of the test above, 1.2, and one

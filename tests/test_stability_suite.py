@@ -209,7 +209,7 @@ def test_a_drop_at_rest_stays_at_rest(comm):
     surface particles throughout, no rise of E + D."""
     scene = _scene("drop_rest")
     d = _rows(Simulation(comm, scene, quiet=True), steps=200)
-    radius = equivalent_radius(scene)  # the volume counts the surface's half-spacing skin
+    radius = equivalent_radius(scene)  # the measured volume counts the surface's skin
     assert np.abs(d["mean_pressure"] * radius - 1).max() < 0.01
     assert d["max_speed"][-50:].max() < 0.1 * d["max_speed"][:50].max()
     assert (d["n_free_surface"] == d["n_free_surface"][0]).all()
