@@ -174,11 +174,15 @@ class Stepper:
             self._each("on_stencils", state, view, ops)
         return view, ops, fallback_rows
 
-    def advance_velocity(self, state, view, ops, dt, info):
+    def advance_velocity(self, state, view, ops, dt, info, release=True):
         """v* = v + dt (nu Lap v + g), the pressure, v = v* - dt grad p / rho, with the positions
-        as they are (collective)."""
+        as they are (collective). With `release` the operators' Laplacian goes once v* is made
+        (ops.release_laplacian: 7% of the peak memory at 1e6 particles); without it the same
+        operators can advance again."""
         flow = Flow(state, view, ops, dt, self.physics, self.parts)
         self._each("accelerate", flow)
+        if release:
+            ops.release_laplacian()
         with self.timers("pressure"):
             p, solve = self._pressure(flow)
         with self.timers("correction"):

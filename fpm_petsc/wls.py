@@ -61,6 +61,12 @@ class DerivativeStencils:
         """Laplacian of the local field f (any trailing shape)."""
         return self.laplacian @ f_local
 
+    def release_laplacian(self):
+        """Let the Laplacian's coefficients go (8 bytes an entry; the layout is the gradient's)
+        once the step's viscous terms have taken it: the pressure stage, where a step's memory
+        peaks, and everything after it need only the gradient."""
+        self.laplacian = None
+
 
 def derivative_stencils(x_local, neighbours, h, alpha=DEFAULT_ALPHA, ids=None,
                         eig_floor=DEFAULT_EIG_FLOOR, all_second=False, checked=None,

@@ -51,7 +51,7 @@ def step_matrix(scene, dt=None):
         v = np.zeros_like(state["v"])
         v[fluid] = v_fluid.reshape(n, 2)
         state.arrays["v"], state.arrays["p"] = v, p0.copy()
-        stepper.advance_velocity(state, local, ops, dt, StepInfo())
+        stepper.advance_velocity(state, local, ops, dt, StepInfo(), release=False)
         return state["v"][fluid].reshape(-1)
 
     base = advance(np.zeros(2 * n))
