@@ -113,6 +113,7 @@ def test_a_lattice_box_has_one_volume_on_any_number_of_ranks(comm):
         pytest.approx(1.2, rel=1e-9)
 
 
+@pytest.mark.parallel
 @pytest.mark.parametrize("body", [None, BOX.format(lo=-0.5, hi=0.5)])
 def test_an_area_preserving_stretch_keeps_the_volume(comm, body):
     """The lattice disk of R = 1 and the box, their particles moved by x -> (x e^s, y e^-s) to
