@@ -14,7 +14,7 @@ def _csr_from_lists(rows):
     ptr[1:] = np.cumsum([len(r) for r in rows])
     idx = np.concatenate([np.asarray(r, dtype=np.int32) for r in rows]) if rows else \
         np.zeros(0, np.int32)
-    return ptr, idx.astype(np.int32)  # 32-bit local indices, as the compiled kernels
+    return ptr, idx  # 32-bit local indices, as the compiled kernels
 
 
 def neighbours(points, n_query, radius):

@@ -71,7 +71,8 @@ class LocalIteration:
         gauss_seidel = self.sweep == "gauss-seidel"
         if gauss_seidel:
             sor = kernels().sor_sweep
-            indptr, indices = c.indptr.astype(np.int64), c.indices.astype(np.int32)
+            indptr = c.indptr.astype(np.int64)
+            indices = np.ascontiguousarray(c.indices, dtype=np.int32)  # the lists' own: no copy
             if len(indices) and (indices.min() < 0 or indices.max() >= n + system.halo.n_ghost):
                 raise ValueError("pressure rows couple to columns beyond the local particles")
         p_local = np.concatenate([np.asarray(p0, dtype=np.float64), np.zeros(system.halo.n_ghost)])
