@@ -134,15 +134,14 @@ class Stepper:
             v_n = state["v"].copy()
             self.advance_velocity(state, view, ops, 0.5 * dt, info)
             state.arrays["v"] = 2.0 * state["v"] - v_n
-            view.destroy()
             self._move(state, 0.5 * dt, info)
-            moved = True  # and its view is gone
+            moved = True
         else:
             moved = self.advance_velocity(state, view, ops, dt, info)  # a part moved them
-            if moved:
-                view.destroy()  # the next view is of the particles' new places
         self._each("report", state, info)
-        if not moved:
+        if moved:
+            view.destroy()  # the next view is of the particles' new places
+        else:
             self.views.keep(view)  # the positions do not move until the next step
         state.time += dt
         state.step += 1
