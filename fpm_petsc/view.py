@@ -1,7 +1,7 @@
 """One step's view of the particles on their new positions: the ghosts, the local (owned +
 ghost) arrays and the neighbour lists, with what several parts of the step derive from them
 (computed once per view)."""
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import Delaunay, QhullError, cKDTree
@@ -53,10 +53,7 @@ class LocalView:
     neighbours: Neighbours
     active: np.ndarray
     fluid_l: np.ndarray
-    _triangles: np.ndarray = None
-    _fluid_weights: tuple = None
-    _fluid_fit: "FluidFit" = None
-    _derived: dict = None
+    _derived: dict = field(default_factory=dict)  # what is computed once per view (derived)
 
     @classmethod
     def build(cls, comm, decomposition, state, h, width, domain=None):
@@ -92,7 +89,8 @@ class LocalView:
         if not pairs.any():  # most steps: the lists and what derives from them stand
             return
         self.neighbours = self.neighbours.subset(~pairs)
-        self._fluid_weights = self._fluid_fit = None  # of the old lists
+        for of_the_old_lists in ("fluid_weights", "fluid_fit"):
+            self._derived.pop(of_the_old_lists, None)
 
     def count_neighbours(self, local_mask):
         """How many neighbours of each owned particle are marked in the local mask."""
@@ -102,16 +100,16 @@ class LocalView:
         """(row, neighbour, weight, row total) of the neighbour entries of the owned boundary
         (not fluid) particles, the weight w(r) for fluid neighbours and 0 for the others,
         computed once per view."""
-        if self._fluid_weights is None:
+        def weights():
             nbrs = self.neighbours
             rows = nbrs.rows()
             of_boundary = ~self.fluid_l[rows]
             rows, idx = rows[of_boundary], nbrs.idx[of_boundary]
             d = self.x[idx] - self.x[rows]
             w = weight((d * d).sum(axis=1) / h ** 2, alpha) * self.fluid_l[idx]
-            self._fluid_weights = (rows, idx, w,
-                                   np.bincount(rows, weights=w, minlength=nbrs.n_rows))
-        return self._fluid_weights
+            return rows, idx, w, np.bincount(rows, weights=w, minlength=nbrs.n_rows)
+
+        return self.derived("fluid_weights", weights)
 
     def fluid_mean(self, values_l, h, alpha):
         """The weighted mean sum_j w_ij v_j / sum_j w_ij of each owned boundary particle's
@@ -134,7 +132,7 @@ class LocalView:
         """The FluidFit of this view's owned fluid particles (computed once): rows whose fluid
         neighbourhood's quality (the stencils' min_eig where every neighbour is fluid) is below
         `weak` are not good, and only the good rows are fitted."""
-        if self._fluid_fit is None:
+        def fit():
             fluid = self.fluid_l[:self.n_owned]
             good = fluid & (stencil_quality >= weak)
             mixed = fluid & (self.count_neighbours(~self.fluid_l) > 0)
@@ -144,15 +142,15 @@ class LocalView:
                 good[mixed] = quality[mixed] >= weak
             values = wls.fit_values(self.x, self.neighbours, h, alpha=alpha, rows=good,
                                     among=self.fluid_l)
-            self._fluid_fit = FluidFit(values=values, good=good)
-        return self._fluid_fit
+            return FluidFit(values=values, good=good)
+
+        return self.derived("fluid_fit", fit)
 
     def derived(self, key, compute):
         """compute(), the first time `key` is asked of this view; the same value after (the
         volume's geometry, which the diagnostics row and the next step's volume correction
-        both measure on the kept view). Collective where compute is: every rank asks alike."""
-        if self._derived is None:
-            self._derived = {}
+        both measure on the kept view; the triangles, the fluid weights and fit). Collective
+        where compute is: every rank asks alike."""
         if key not in self._derived:
             self._derived[key] = compute()
         return self._derived[key]
@@ -164,9 +162,7 @@ class LocalView:
         lattice) are split the same way on every rank: split by Qhull's choice, a lattice box's
         volume, which counts each triangle on the rank of its lowest-id corner, measured 1.21 on
         2 ranks against 1.20 on one (two triangles counted twice at the ranks' seam)."""
-        if self._triangles is None:
-            self._triangles = _delaunay(self._moved())
-        return self._triangles
+        return self.derived("triangles", lambda: _delaunay(self._moved()))
 
     def large_triangles(self, radius):
         """The triangles of triangles() whose circumradius exceeds LARGE radius (so every one
