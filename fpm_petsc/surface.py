@@ -145,8 +145,9 @@ def circle_fit(points, weights):
 def curvature(x_local, neighbours, surface_local, normal_local, h, alpha=6.0):
     """(kappa, normal) of each owned free-surface particle by a circle fit through it and its
     surface neighbours whose normals agree with its own (n_i . n_j > 0, so that two facing
-    surfaces are not fitted together). Rows with fewer than 3 such neighbours keep kappa = 0 and
-    their normal. Other rows get zeros."""
+    surfaces are not fitted together): the least-squares circle where there are 3 or more, the
+    circle through the three points where there are 2 (a sparse stretch of the surface). Rows
+    with fewer keep kappa = 0 and their normal. Other rows get zeros."""
     n = neighbours.n_rows
     kappa = np.zeros(n)
     normal = normal_local[:n].copy()
@@ -155,7 +156,7 @@ def curvature(x_local, neighbours, surface_local, normal_local, h, alpha=6.0):
     use = surface_local[rows] & surface_local[j] & \
         (np.einsum("ij,ij->i", normal_local[j], normal_local[rows]) > 0)
     counts = np.bincount(rows[use], minlength=n)
-    fitted = np.flatnonzero(surface_local[:n] & (counts >= 3))
+    fitted = np.flatnonzero(surface_local[:n] & (counts >= 2))
     if not len(fitted):
         return kappa, normal
     slot = np.full(n, -1)
