@@ -27,6 +27,7 @@ import numpy as np
 from .geometry import FLUID
 from .parallel import global_maxima, global_sum
 from .surface import SURFACE_TOLERANCE, beyond_surface
+from .view import circumcircles
 
 COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", "max_speed",
            "mean_pressure", "momentum_x", "momentum_y", "angular_momentum", "x_min", "x_max",
@@ -39,6 +40,9 @@ COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", 
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
 TANGENT_CONE = 0.5  # cos 60 degrees: surface_length's segments lie this near the tangent
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid
+# a triangle below this share of spacing^2 whose circumcircle reaches beyond the halo (radius
+# above VOLUME_EDGE / 2 spacings) is left out: only some rank counts find it (fluid_triangles)
+SLIVER = 0.01
 _EDGES = ((0, 1), (1, 2), (2, 0))
 
 
@@ -129,42 +133,49 @@ def _offsets_from_centre(x, centre, periodic_sums, domain):
 
 def fluid_triangles(state, view, spacing):
     """(triangles, areas) of the local Delaunay triangles of the fluid and boundary particles
-    that count as fluid: a fluid corner, every edge below VOLUME_EDGE spacings, and the centre not
-    beyond the tangent of a free-surface corner (gas, as in the cusp where two drops meet). The
-    boundary particles close the strip between a wall and the first fluid layer (without them a
-    box of 0.1 x 0.2 at spacing 0.0042 measured 0.01844, with them 0.02006) (collective: exchanges
-    the surface flags and normals)."""
+    that count as fluid: a fluid corner, every edge below VOLUME_EDGE spacings, not a sliver
+    (below SLIVER spacing^2) whose circle reaches beyond the halo (a circumradius above half of
+    VOLUME_EDGE spacings: such a sliver of 5e-8 counted on 2 ranks and not on 1, where a particle
+    in its circle was seen), and the centre not beyond the tangent of a free-surface corner
+    (gas, as in the cusp where two drops meet). The boundary particles close the strip between a
+    wall and the first fluid layer (without them a box of 0.1 x 0.2 at spacing 0.0042 measured
+    0.01844, with them 0.02006) (collective: exchanges the surface flags and normals)."""
     surface_l = view.extend(state["free_surface"]) & view.fluid_l
     normal_l = view.extend(state["normal"])
     tri = view.triangles()
     corners = view.x[tri]
     edges = np.stack([np.linalg.norm(corners[:, a] - corners[:, b], axis=1) for a, b in _EDGES],
                      axis=1)
-    keep = (edges < VOLUME_EDGE * spacing).all(axis=1) & view.fluid_l[tri].any(axis=1)
-    keep &= ~beyond_surface(corners.mean(axis=1), corners, surface_l[tri], normal_l[tri],
-                            SURFACE_TOLERANCE * spacing)
-    a, b, c = corners[keep, 0], corners[keep, 1], corners[keep, 2]
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
     areas = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
                          - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
-    return tri[keep], areas
+    sliver = (areas < SLIVER * spacing ** 2) & \
+        ~(circumcircles(corners)[1] <= 0.5 * VOLUME_EDGE * spacing)
+    keep = (edges < VOLUME_EDGE * spacing).all(axis=1) & view.fluid_l[tri].any(axis=1) & ~sliver
+    keep &= ~beyond_surface(corners.mean(axis=1), corners, surface_l[tri], normal_l[tri],
+                            SURFACE_TOLERANCE * spacing)
+    return tri[keep], areas[keep]
 
 
-def boundary_share(corners, fluid, normals, spacing):
+def boundary_share(corners, fluid, normals, ids, spacing):
     """The share of each triangle that the volume counts: 1 with fluid corners only; with a
     boundary corner, the part within half a spacing of its farthest fluid corner from that
     boundary, d >= d_max - spacing / 2 with d = (x_b - x) . n_b (n_b the boundary's normal out
-    of the fluid, d > 0 on the fluid side): the fluid reaches half a spacing beyond its
-    particles toward a wall, as toward the gas (the skin of fluid_volume). Counted whole, the
-    strip of a block that met a wall 1.5 spacings away added 4.5% to its volume at once
-    (docs/design-notes.md, "Meeting a wall"). The masses (particle_volumes) take the whole
-    strips: a lattice starts a spacing from its walls, and with them the masses sum to rho
-    times the bodies' areas. Every triangle has a fluid corner (fluid_triangles)."""
+    of the fluid, d > 0 on the fluid side; of two boundary corners, the one of lower permanent
+    id, so that every rank picks the same at a tank's corner, where the normals differ: the
+    first in Qhull's order gave the paper's dam break a volume 3e-4 apart on 1 and 2 ranks,
+    from one triangle): the fluid reaches half a spacing beyond its particles toward a wall, as
+    toward the gas (the skin of fluid_volume). Counted whole, the strip of a block that met a
+    wall 1.5 spacings away added 4.5% to its volume at once (docs/design-notes.md, "Meeting a
+    wall"). The masses (particle_volumes) take the whole strips: a lattice starts a spacing
+    from its walls, and with them the masses sum to rho times the bodies' areas. Every
+    triangle has a fluid corner (fluid_triangles)."""
     share = np.ones(len(corners))
     boundary = ~fluid.all(axis=1)
     if not boundary.any():
         return share
     k = np.flatnonzero(boundary)
-    first = np.argmin(fluid[k], axis=1)  # a boundary corner of each
+    first = np.argmin(np.where(fluid[k], np.iinfo(np.int64).max, ids[k]), axis=1)
     origin, normal = corners[k, first], normals[k, first]
     d = np.einsum("tkd,td->tk", origin[:, None, :] - corners[k], normal)
     farthest = np.where(fluid[k], d, -np.inf).max(axis=1)
@@ -230,7 +241,7 @@ def fluid_volume(comm, state, view, triangles, areas, spacing):
     unit blocks)."""
     lowest = triangles[np.arange(len(triangles)), np.argmin(view.ids[triangles], axis=1)]
     share = boundary_share(view.x[triangles], view.fluid_l[triangles], view.normal[triangles],
-                           spacing)
+                           view.ids[triangles], spacing)
     in_triangle = np.zeros(len(view.x), dtype=bool)
     in_triangle[triangles[view.fluid_l[triangles]]] = True
     fluid = view.fluid_l[:state.n]  # the owned ones

@@ -109,10 +109,12 @@ SECTIONS = {
            help="euler: the paper's step (move with v^n, project at the new positions); "
                 "midpoint: project at the half step and reflect, second order in time "
                 "(scenes without walls, open boundaries or gravity)"),
-        _f("volume_correction", "float", 0.0, low=0.0, high=0.01,
-           help="every output.geometry_every steps the fluid particles away from walls are "
+        _f("volume_correction", "float", 0.005, low=0.0, high=0.01,
+           help="every volume_correction_every steps the fluid particles away from walls are "
                 "displaced to give back the measured volume's change from its first value, at "
                 "most this share of it at a time (0: off)"),
+        _f("volume_correction_every", "int", 5, low=1,
+           help="steps between the volume corrections (each measures the volume)"),
     ],
     "time": [
         _f("cfl", "float", 0.25, low=0.0, low_open=True, high=1.0, help="dt <= cfl h / max speed"),

@@ -111,7 +111,7 @@ CASES = {  # the fast ones first, the costliest last
     "cloud_filament": Case(fast=True),
     "rotating_patch": Case(checks=lambda *a: patch_checks(*a)),
     "dam_h30": Case(), "dam_h20": Case(), "dam_h25": Case(), "dam_h35": Case(),
-    "dam_lattice": Case(), "dam_lattice_corrected": Case(), "dam_jittered": Case(),
+    "dam_lattice": Case(), "dam_jittered": Case(),
     "dam_inviscid": Case(impacts=front_at_wall(0.6)),
     "cloud_wall": Case(), "cloud_displaced_dam": Case(),
     "dam_water_h25": Case(), "dam_water_h31": Case(),

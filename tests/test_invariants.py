@@ -3,7 +3,7 @@ motion, a disk in rigid rotation, a shear flow, a drop's surface, a column at re
 import numpy as np
 import pytest
 
-from fpm_petsc.diagnostics import measure
+from fpm_petsc.diagnostics import boundary_share, measure
 from fpm_petsc.effects.viscosity import dissipation_share, strain_squared
 from fpm_petsc.geometry import FLUID
 from fpm_petsc.scene import parse
@@ -166,6 +166,33 @@ def test_neighbouring_ids_are_moved_independently():
     jitter = id_jitter(np.arange(1000, 3000), 1.0) / JITTER
     assert np.abs(jitter).max() <= 0.5
     assert np.abs(np.diff(jitter, axis=0)).mean() == pytest.approx(1 / 3, rel=0.05)
+
+
+@pytest.mark.parallel
+def test_a_tank_measures_one_volume_on_any_number_of_ranks(comm):
+    """A random column in its tank measures the volume of one rank on all: at the tank's two
+    corners a triangle has two wall corners of different normals, and the share it counts
+    follows the one of lower id (the first in Qhull's order gave 3e-4 of the paper's dam
+    break apart on 1 and 2 ranks)."""
+    from mpi4py import MPI
+
+    random = TANK.replace('layout = "lattice"', 'layout = "random"\nseed = 7')
+    volume = _row(comm, random)["volume"]
+    serial = _row(MPI.COMM_SELF, random)["volume"]
+    assert volume == pytest.approx(serial, rel=1e-12)
+
+
+def test_boundary_share_does_not_hang_on_the_corner_order():
+    """A triangle at a tank's corner: a fluid corner and two wall corners whose normals differ;
+    every order of its corners gives the same share."""
+    corners = np.array([[0.5, 0.6], [0.0, 1.0], [1.0, 0.0]])
+    fluid = np.array([True, False, False])
+    normals = np.array([[0.0, 0.0], [-1.0, 0.0], [0.0, -1.0]])
+    ids = np.array([7, 3, 5])
+    shares = {round(float(boundary_share(corners[p][None], fluid[p][None], normals[p][None],
+                                         ids[p][None], 0.5)[0]), 12)
+              for p in ([0, 1, 2], [0, 2, 1], [1, 0, 2], [2, 1, 0], [1, 2, 0], [2, 0, 1])}
+    assert len(shares) == 1 and 0.0 < shares.pop() < 1.0
 
 
 def test_a_column_at_rest_has_its_potential_energy(comm):

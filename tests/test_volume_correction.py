@@ -1,7 +1,7 @@
 """The volume correction (effects/volume_correction.py): the fluid particles displaced by
 grad psi, Lap psi = c, psi = 0 on the free surface, give back the share c of the volume that the
 measure asks for, and leave the velocities as they are; the part is built only where a free
-surface can move."""
+surface can move (by default, every 5 steps; 0 switches it off)."""
 import numpy as np
 import pytest
 
@@ -14,7 +14,7 @@ from fpm_petsc.simulation import Simulation
 from scenes import drop_scene, drop_text
 from test_channel import CASE as CHANNEL
 
-CORRECTED = "[pressure]\nvolume_correction = {largest}\n[output]\ngeometry_every = 2"
+CORRECTED = "[pressure]\nvolume_correction = {largest}\nvolume_correction_every = 2"
 
 
 def _disk_at_rest(comm, tmp_path, largest, layout):
@@ -66,7 +66,10 @@ def test_the_part_only_where_a_free_surface_can_move(comm):
     corrected = CORRECTED.format(largest=5e-3)
     assert Simulation(comm, drop_scene(extra=corrected), quiet=True).stepper.part(
         "volume_correction") is not None
-    assert Simulation(comm, drop_scene(), quiet=True).stepper.part("volume_correction") is None
+    assert Simulation(comm, drop_scene(), quiet=True).stepper.part("volume_correction").every == 5
+    off = "[pressure]\nvolume_correction = 0.0"
+    assert Simulation(comm, drop_scene(extra=off), quiet=True).stepper.part(
+        "volume_correction") is None
     with open(CHANNEL) as f:  # inflow and outflow: the volume is not the first one
         channel = f.read().replace("[pressure]", "[pressure]\nvolume_correction = 5e-3")
     assert Simulation(comm, parse(channel, "channel.toml"), quiet=True).stepper.part(

@@ -6,10 +6,10 @@ The projection makes the WLS divergence of v^{n+1} zero, but a Lagrangian cloud 
 does not keep its volume: the lattice dam break's Delaunay volume fell by 3.6% while the sum of
 its WLS divergences said +1.1% (docs/design-notes.md, "What the lattice dam break's loss is
 not"), and the square drop at mu = 0.01 packs its particles to a mean nearest-neighbour distance
-of 0.85 spacings. Every output.geometry_every steps the part takes the volume V of the view of
-the positions as they are (the last diagnostics row's measure on it, kept on the view; at a
-run's first step the start's view, measured then); that step the pressure stage also solves, with the
-step's own Poisson rows and solver,
+of 0.85 spacings. Every pressure.volume_correction_every steps the part takes the volume V of
+the view of the positions as they are (the last diagnostics row's measure on it where that row
+measured, kept on the view; at a run's first step the start's view, measured then); that step
+the pressure stage also solves, with the step's own Poisson rows and solver,
 
     Lap psi = c on the fluid rows,  psi = 0 on the free surface,  dpsi/dn = 0 on walls,
     c = clip((V_0 - V) / V, -c_max, c_max),   c_max = pressure.volume_correction,
@@ -58,7 +58,8 @@ class VolumeCorrection(Part):
         c_max = scene.pressure["volume_correction"]
         if c_max <= 0 or setup.enclosed or scene.boundaries:  # inflow, outflow
             return None
-        return cls(setup.comm, scene.particles["spacing"], c_max, scene.output["geometry_every"])
+        return cls(setup.comm, scene.particles["spacing"], c_max,
+                   scene.pressure["volume_correction_every"])
 
     def before_move(self, state, views):
         """Measure V where due (the first step sets V_0) and the share c to correct."""
