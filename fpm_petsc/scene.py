@@ -172,9 +172,10 @@ MIN_H_SPACINGS = 2.35
 # a capillary factor above this is refused where there is surface tension: the square drop at
 # mu = 0.01 (cases/hard/square_capillary.toml, cfl 0.25) scattered with every larger factor
 # measured (0.25, 0.3, 0.5, 0.7 and 1, by t = 2.1 at the latest) and the paper's drops and
-# collisions pass at 0.2; at mu = 0.01 even 0.2 scattered, at t = 4.2 of 5, and 0.15 and 0.1
-# ran to the end (docs/stability.md). Brackbill's limit on the spacing, sqrt(rho dx^3 / (2 pi
-# sigma)), is 0.18 of the formula's on h at h = 3.1 spacings.
+# collisions pass at 0.2; at mu = 0.01 even 0.2 scattered, at t = 4.2 of 5, and on the code of
+# 2026-12-24 evening 0.15 and 0.2 gain 13% to 600% of E + D where 0.1 holds (docs/stability.md,
+# "The capillary step of the underdamped drop"). Brackbill's limit on the spacing,
+# sqrt(rho dx^3 / (2 pi sigma)), is 0.18 of the formula's on h at h = 3.1 spacings.
 MAX_CAPILLARY_FACTOR = 0.2
 SNAPSHOT_FIELDS = ("velocity", "pressure", "free_surface", "normal", "curvature")
 
