@@ -103,7 +103,7 @@ def test_curvature_of_a_circle_is_one_over_its_radius(radius):
 def test_curvature_where_the_surface_is_sparse_is_the_circle_through_three_points():
     # A ring whose spacing widens to 0.26 around angle 0 (h = 0.3): the particle there has only
     # its two nearest surface particles within h. kappa = 0 there once fed the underdamped square
-    # drop's four-fold mode (docs/stability.md, "The curvature where the surface is sparse").
+    # drop's four-fold mode (docs/design-notes.md, "The curvature where the surface is sparse").
     radius, h = 1.0, 0.3
     angle = np.r_[0.0, np.arange(0.26, 2 * np.pi - 0.26 + 1e-9, 0.1), 2 * np.pi - 0.26]
     ring = radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
