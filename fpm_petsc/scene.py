@@ -125,8 +125,10 @@ SECTIONS = {
         _f("viscosity", "str", "explicit", choices=("explicit", "implicit"),
            help="explicit: v* += dt nu Lap v under the viscous limit; implicit: v* from "
                 "(I - dt nu Lap) v* = v, one sparse solve a step and no viscous limit"),
-        _f("capillary_factor", "float", 0.2, low=0.0, low_open=True,
-           help="dt <= factor sqrt(rho h^3 / (2 pi sigma))"),
+        _f("capillary_factor", "float", None, low=0.0, low_open=True,
+           help="dt <= factor sqrt(rho h^3 / (2 pi sigma)); by default the largest allowed "
+                "(largest_capillary_factor: 0.2, or 0.1 where the capillary waves are "
+                "underdamped)"),
         _f("min_dt", "float", 1e-9, low=0.0, low_open=True, help="a run forced below it stops"),
     ],
     "output": [
@@ -177,6 +179,13 @@ MIN_H_SPACINGS = 2.35
 # "The capillary step of the underdamped drop"). Brackbill's limit on the spacing,
 # sqrt(rho dx^3 / (2 pi sigma)), is 0.18 of the formula's on h at h = 3.1 spacings.
 MAX_CAPILLARY_FACTOR = 0.2
+# ... and this one below UNDERDAMPED_OH, the particle scale's Ohnesorge number mu / sqrt(rho
+# sigma h) under which its capillary waves ring: the square drop at mu = 0.01 (Oh_h = 0.025) held
+# at 0.1 and gained 13-600% of its energy at 0.15 and 0.2; at mu = 0.03 (0.076) it held at 0.2
+# and 0.3; the paper's drops are at 0.18-0.25, its collisions at 1.8 (docs/stability.md, "The
+# capillary step and the damping")
+UNDERDAMPED_OH = 0.05
+MAX_UNDERDAMPED_CAPILLARY_FACTOR = 0.1
 SNAPSHOT_FIELDS = ("velocity", "pressure", "free_surface", "normal", "curvature")
 
 BODY_FIELDS = {
@@ -472,11 +481,7 @@ def parse(text, path="<scene>"):
                          f"h = {particles['smoothing_length']:g} is below {MIN_H_SPACINGS:g} "
                          f"spacings ({MIN_H_SPACINGS * particles['spacing']:g}): the smallest "
                          "ratio the hard cases show stable (docs/stability.md)")
-    capillary = sections["time"]["capillary_factor"]
-    if sections["fluid"]["surface_tension"] > 0 and capillary > MAX_CAPILLARY_FACTOR * (1 + 1e-9):
-        raise SceneError(path, "time.capillary_factor",
-                         f"{capillary:g} is above {MAX_CAPILLARY_FACTOR:g}: the largest capillary "
-                         "step the hard cases show stable (docs/stability.md)")
+    _check_capillary_factor(path, sections["time"], sections["fluid"], particles)
     pressure = sections["pressure"]
     if pressure["sweep"] == "jacobi" and pressure["relaxation"] > 1.0:
         raise SceneError(path, "pressure.relaxation",
@@ -495,6 +500,38 @@ def parse(text, path="<scene>"):
     frozen = {name: MappingProxyType(values) for name, values in sections.items()}
     return Scene(path=path, bodies=tuple(bodies), walls=tuple(walls), boundaries=tuple(boundaries),
                  **frozen)
+
+
+def ohnesorge(fluid, h):
+    """The particle scale's Ohnesorge number Oh_h = mu / sqrt(rho sigma h): the damping of a
+    capillary wave of wavelength ~h over its period (inf without surface tension)."""
+    sigma = fluid["surface_tension"]
+    return fluid["viscosity"] / math.sqrt(fluid["density"] * sigma * h) if sigma > 0 else math.inf
+
+
+def largest_capillary_factor(fluid, h):
+    """The largest time.capillary_factor the hard cases show stable: MAX_CAPILLARY_FACTOR, or
+    MAX_UNDERDAMPED_CAPILLARY_FACTOR where Oh_h < UNDERDAMPED_OH."""
+    if ohnesorge(fluid, h) < UNDERDAMPED_OH:
+        return MAX_UNDERDAMPED_CAPILLARY_FACTOR
+    return MAX_CAPILLARY_FACTOR
+
+
+def _check_capillary_factor(path, time, fluid, particles):
+    """The factor given, or the largest allowed where none is; one above that is refused where
+    there is surface tension (time is the section's dict, filled in here)."""
+    h = particles["smoothing_length"]
+    largest = largest_capillary_factor(fluid, h)
+    if time["capillary_factor"] is None:
+        time["capillary_factor"] = largest
+    factor = time["capillary_factor"]
+    if fluid["surface_tension"] > 0 and factor > largest * (1 + 1e-9):
+        where = (f" where the particle scale's Ohnesorge number mu / sqrt(rho sigma h) = "
+                 f"{ohnesorge(fluid, h):.3g} is below {UNDERDAMPED_OH:g}"
+                 if largest < MAX_CAPILLARY_FACTOR else "")
+        raise SceneError(path, "time.capillary_factor",
+                         f"{factor:g} is above {largest:g}: the largest capillary step the hard "
+                         f"cases show stable{where} (docs/stability.md)")
 
 
 def _check_domain(path, domain, bodies, walls, boundaries, particles):

@@ -35,27 +35,31 @@ def test_absent_effects_cost_no_stage(comm, tmp_path):
 
 
 def _rotating(comm, tmp_path, fluid):
-    """The angular momentum series of a lattice disk in rigid rotation (omega = 1) to t = 1."""
+    """The (angular momentum, kinetic energy, viscous work) series of a lattice disk in rigid
+    rotation (omega = 1) to t = 1, its capillary factor 0.1 with and without viscosity."""
     import csv
 
     out = comm.bcast(str(tmp_path / fluid.split()[0]), root=0)
-    summary = _stages(comm, drop_text(end_time=1.0, fluid=fluid,
+    summary = _stages(comm, drop_text(end_time=1.0, fluid=fluid, extra="capillary_factor = 0.1",
                                       body=DISK + "\nangular_velocity = 1.0"), out)
     assert summary["end"] == "completed"
     series = None
     if comm.rank == 0:
         with open(os.path.join(out, "diagnostics.csv")) as f:
-            series = [float(row["angular_momentum"]) for row in csv.DictReader(f)]
+            series = [(float(row["angular_momentum"]), float(row["kinetic_energy"]),
+                       float(row["viscous_work"])) for row in csv.DictReader(f)]
     return summary, comm.bcast(series, root=0)
 
 
 def test_rigid_rotation_feels_no_viscous_force(comm, tmp_path):
-    """Rigid rotation is stress-free: the joint surface fit leaves the angular momentum as it
-    is without viscosity (measured: the same to 4.5e-11). Both grow by 0.98% by t = 1: the
-    explicit position update widens the circular paths by (omega dt)^2 a step, and the disk's
-    measured area (and so its mass) with them."""
+    """Rigid rotation is stress-free: the joint surface fit leaves the kinetic energy and the
+    angular momentum as they are without viscosity, and the viscous steps take no energy
+    (measured: the energies the same to 1.3e-12, the viscous work -1.8e-12 of 0.785). The
+    momentum correction keeps the angular momentum of both at its first value."""
     viscous, with_mu = _rotating(comm, tmp_path, SURFACE_TENSION)
     inviscid, without = _rotating(comm, tmp_path, "surface_tension = 1.0")
     assert "viscosity" in viscous["effects"] and "viscosity" not in inviscid["effects"]
-    assert len(with_mu) == len(without) == 100
-    assert max(abs(a / b - 1.0) for a, b in zip(with_mu, without)) < 1e-9
+    assert len(with_mu) == len(without) == 146  # the same steps: capillary_factor 0.1 in both
+    for (momentum, energy, work), (momentum_0, energy_0, _) in zip(with_mu, without):
+        assert abs(momentum / momentum_0 - 1.0) < 1e-9 and abs(energy / energy_0 - 1.0) < 1e-9
+        assert abs(work) < 1e-9 * energy_0

@@ -37,8 +37,14 @@ BAD = [
      "particles.smoothing_length: h = 0.15 is below 2.35 spacings"),
     (GOOD.replace("smoothing_length = 0.3", "smoothing_length = 0.23"),
      "particles.smoothing_length: h = 0.23 is below 2.35 spacings"),
-    (GOOD.replace("[fluid]", "[fluid]\nsurface_tension = 1.0") + "[time]\ncapillary_factor = 0.3\n",
+    (GOOD.replace("[fluid]", "[fluid]\nsurface_tension = 1.0\nviscosity = 0.1")
+     + "[time]\ncapillary_factor = 0.3\n",
      "time.capillary_factor: 0.3 is above 0.2: the largest capillary step"),
+    (GOOD.replace("[fluid]", "[fluid]\nsurface_tension = 1.0\nviscosity = 0.01")
+     + "[time]\ncapillary_factor = 0.15\n",
+     "time.capillary_factor: 0.15 is above 0.1: the largest capillary step the hard cases show "
+     "stable where the particle scale's Ohnesorge number mu / sqrt(rho sigma h) = 0.0183 is "
+     "below 0.05"),
     (GOOD.replace('shape = "box"', 'shape = "blob"'), "body[0].shape: must be one of"),
     (GOOD.replace("max = [1.0, 1.0]", "max = [0.0, 1.0]"), "body[0].max: must exceed min"),
     (GOOD.replace("[fluid]", "[fluid]\nviscosity = -1.0"), "fluid.viscosity: must be >= 0"),
@@ -65,6 +71,13 @@ def test_bad_scene_gives_one_line_naming_the_field(text, message):
     assert str(error.value).startswith("bad.toml: ")
     assert message in str(error.value)
     assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize("viscosity, factor", [(0.0, 0.1), (0.01, 0.1), (0.03, 0.2), (0.1, 0.2)])
+def test_the_capillary_factor_by_default_is_the_largest_allowed_at_the_damping(viscosity, factor):
+    """Oh_h = mu / sqrt(rho sigma h) at h = 0.3: 0, 0.018, 0.055, 0.18 (below 0.05: underdamped)."""
+    text = GOOD.replace("[fluid]", f"[fluid]\nsurface_tension = 1.0\nviscosity = {viscosity}")
+    assert parse(text).time["capillary_factor"] == factor
 
 
 @pytest.mark.parametrize("path", CASES, ids=os.path.basename)
