@@ -74,29 +74,3 @@ def test_the_part_only_where_a_free_surface_can_move(comm):
         channel = f.read().replace("[pressure]", "[pressure]\nvolume_correction = 5e-3")
     assert Simulation(comm, parse(channel, "channel.toml"), quiet=True).stepper.part(
         "volume_correction") is None
-
-
-@pytest.mark.parallel
-def test_the_measures_space_out_where_the_volume_holds(comm, tmp_path):
-    """A disk at rest at its target volume: each measure asks less than QUIET_SHARE, so the
-    interval doubles from 2 steps to 16 x 2 and stays there; a target 0.4% away (a shortfall
-    above QUIET_SHARE) brings it back to 2 at the next measure. The interval is in the
-    checkpoint's meta, and a restored part takes it."""
-    sim, first = _disk_at_rest(comm, tmp_path, 1e-3, "lattice")
-    part = sim.stepper.part("volume_correction")
-    part.target = None  # the first step's measure sets it: the disk's own volume
-    measured = []
-    for _ in range(70):
-        before = part.interval
-        sim.stepper.step(sim.state, 0.01)
-        if part.interval != before:
-            measured.append((sim.state.step - 1, part.interval))
-    assert measured == [(2, 4), (4, 8), (8, 16), (16, 32)]  # and at 32 and 64: 32 kept
-    assert part.checkpoint_meta()["volume_interval"] == 32
-    part.target = 1.004 * first
-    shares = [sim.stepper.step(sim.state, 0.01).volume_corrected for _ in range(30)]
-    assert part.interval == 2  # the measure of step 96 (a multiple of 32) asked 1e-3; then 98
-    assert shares == [0.0] * 26 + [1e-3, 0.0, 1e-3, 0.0]
-    restored = type(part)(comm, part.spacing, part.c_max, part.every)
-    restored.restore({"volume_target": first, "volume_interval": 8})
-    assert restored.interval == 8 and restored.target == first

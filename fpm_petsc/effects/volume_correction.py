@@ -19,13 +19,6 @@ by d = grad psi (at most MAX_SHIFT spacings), whose divergence is c: the cloud d
 deficit (at most c_max of the volume a time). The correction leaves the velocities as they are
 (in a free fluid the momentum correction after it keeps the angular momentum about the moved
 centre of mass); where the solve for psi does not converge, or |c| < MIN_SHARE, nothing moves.
-Where the volume holds, the measures space out: after one whose |c| is below QUIET_SHARE the
-interval between them doubles (up to LONGEST times pressure.volume_correction_every), after any
-other it is volume_correction_every again, and a measure falls on a multiple of its interval
-(so that from 10 steps on it is the diagnostics' own, output.geometry_every = 10, kept on the
-view). At 99,155 particles of the dam break the measures asked 1e-5 to 3e-5 after the first
-three, each a Delaunay triangulation of the cloud (8% of a step at 1e6 particles); the paper's
-dam break asks 1e-4 to 4e-3 (docs/benchmark.md, "The volume correction's cadence").
 A correction through the velocity instead (div v^{n+1} = c / dt in the pressure's source) held
 the volumes too but pumped energy into the underdamped square drop (E doubled) and the
 metre-scale dam breaks (a particle out of the tank): changing the expansion rate takes a
@@ -42,15 +35,10 @@ MAX_SHIFT = 0.25  # spacings: the most a particle moves in one correction
 # Shortfalls below this share of the volume are left: the measure's own noise (a drop at rest
 # asked 2e-7 to 1e-5 a correction, 1,999 times in 10,000 steps, each a second solve and a new view)
 MIN_SHARE = 1e-5
-# a measure that asks less than this share doubles the interval to the next one, up to LONGEST
-# times volume_correction_every
-QUIET_SHARE = 1e-4
-LONGEST = 16
 
 
 class VolumeCorrection(Part):
-    """c = clip((V_0 - V) / V, -c_max, c_max) at steps `interval` apart (none where |c| <
-    MIN_SHARE; the interval `every`, doubled after each |c| < QUIET_SHARE up to LONGEST every);
+    """c = clip((V_0 - V) / V, -c_max, c_max) every `every` steps (none where |c| < MIN_SHARE);
     x += grad psi after the correction on the fluid particles away from walls."""
 
     name = "volume_correction"
@@ -62,7 +50,6 @@ class VolumeCorrection(Part):
         self.spacing = spacing
         self.c_max = c_max  # the largest share of the volume one correction gives
         self.every = every
-        self.interval = every  # steps from this measure to the next
         self.target = None  # V_0, the volume the run starts with
         self.share = None  # c of this step's correction, or None: no correction this step
 
@@ -75,19 +62,15 @@ class VolumeCorrection(Part):
                    scene.pressure["volume_correction_every"])
 
     def before_move(self, state, views):
-        """Measure V where due (the first step sets V_0), the share c to correct and the interval
-        to the next measure."""
+        """Measure V where due (the first step sets V_0) and the share c to correct."""
         self.share = None
-        if self.target is not None and state.step % self.interval:
+        if self.target is not None and state.step % self.every:
             return {}
         volume = geometry(self.comm, state, views.current(state), self.spacing)["volume"]
-        if self.target is None:  # the first measure: V_0, nothing to correct
+        if self.target is None:
             self.target = volume
-            return {}
         share = float(np.clip((self.target - volume) / volume, -self.c_max, self.c_max))
         self.share = share if abs(share) >= MIN_SHARE else None
-        quiet = abs(share) < QUIET_SHARE
-        self.interval = min(2 * self.interval, LONGEST * self.every) if quiet else self.every
         return {}
 
     def expansion(self, flow):
@@ -112,8 +95,7 @@ class VolumeCorrection(Part):
         info.volume_corrected = self.share or 0.0
 
     def checkpoint_meta(self):
-        return {"volume_target": self.target or 0.0, "volume_interval": self.interval}
+        return {"volume_target": self.target or 0.0}
 
     def restore(self, meta):
         self.target = float(meta.get("volume_target", 0.0)) or None
-        self.interval = int(meta.get("volume_interval", self.every))
