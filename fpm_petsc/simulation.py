@@ -154,7 +154,8 @@ class Simulation:
                    pressure_iterations=info.pressure_iterations,
                    pressure_residual=info.pressure_residual,
                    viscous_iterations=info.viscous_iterations,
-                   fallback_rows=info.fallback_rows, dissipated_energy=self.dissipated,
+                   fallback_rows=info.fallback_rows, thin_rows=info.thin_rows,
+                   dissipated_energy=self.dissipated,
                    viscous_work=self.viscous_work,
                    divergence_max=info.divergence_max, divergence_rms=info.divergence_rms,
                    filter_damping=info.filter_damping, volume_corrected=info.volume_corrected,
@@ -219,14 +220,15 @@ class Simulation:
 class Accuracy:
     """How accurate the run was, without a reference (for summary.json): the largest and the
     mean RMS of the divergence the projection leaves (|div v| dt, a step's relative volume
-    error), the largest true residual of the pressure solves, the most fallback stencil rows of
-    a step, the largest share of sum |v|^2 the velocity filter took in a step."""
+    error), the largest true residual of the pressure solves, the most fallback stencil rows and
+    thin-fluid Dirichlet rows of a step, the largest share of sum |v|^2 the velocity filter took
+    in a step."""
 
     def __init__(self):
         self.steps = 0
         self.values = {"divergence_max": 0.0, "divergence_rms_mean": 0.0,
                        "pressure_residual_max": 0.0, "fallback_rows_max": 0,
-                       "filter_damping_max": 0.0}
+                       "thin_rows_max": 0, "filter_damping_max": 0.0}
 
     def update(self, row):
         v = self.values
@@ -235,6 +237,7 @@ class Accuracy:
         v["divergence_rms_mean"] += (row["divergence_rms"] - v["divergence_rms_mean"]) / self.steps
         v["pressure_residual_max"] = max(v["pressure_residual_max"], row["pressure_residual"])
         v["fallback_rows_max"] = max(v["fallback_rows_max"], row["fallback_rows"])
+        v["thin_rows_max"] = max(v["thin_rows_max"], row["thin_rows"])
         v["filter_damping_max"] = max(v["filter_damping_max"], row["filter_damping"])
 
     def summary(self):

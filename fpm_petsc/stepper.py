@@ -56,6 +56,7 @@ class StepInfo:
     viscous_iterations: int = 0  # of the implicit viscous solve (0: explicit viscosity)
     n_free_surface: int = 0
     fallback_rows: int = 0
+    thin_rows: int = 0  # fluid too thin to hold a pressure: Dirichlet rows off the surface
     particles_added: int = 0  # by management (fills)
     particles_removed: int = 0  # by management (merges)
     particles_entered: int = 0  # through inflow boundaries

@@ -425,12 +425,14 @@ def rest_checks(scene, d, snaps, summary, directory):
 
 def fallbacks(d, summary):
     """The fallbacks that fired, totals and the most in one step: linear-fallback stencil rows,
-    particles clamped at walls, holes filled, pairs merged; the filter's largest and mean share
-    of sum |v|^2."""
+    thin-fluid Dirichlet rows, particles clamped at walls, holes filled, pairs merged; the
+    filter's largest and mean share of sum |v|^2."""
     out = {}
-    for column, label in (("fallback_rows", "fallback rows"), ("particles_clamped", "clamped"),
-                          ("particles_added", "filled"), ("particles_removed", "merged")):
-        out[label] = (int(d[column].sum()), int(d[column].max()))
+    for column, label in (("fallback_rows", "fallback rows"), ("thin_rows", "thin rows"),
+                          ("particles_clamped", "clamped"), ("particles_added", "filled"),
+                          ("particles_removed", "merged")):
+        if column in d:  # a run of the code before the column
+            out[label] = (int(d[column].sum()), int(d[column].max()))
     out["filter"] = (float(d["filter_damping"].max()), float(d["filter_damping"].mean()))
     return out
 

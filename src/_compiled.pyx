@@ -30,6 +30,9 @@ cdef extern from "fpm_kernels.h":
                          int8_t *flag) nogil
     void fpm_count_marked(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                           const uint8_t *marked, int64_t *count) nogil
+    void fpm_marked_range(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
+                          const uint8_t *marked, const double *values, double *lo,
+                          double *hi) nogil
     void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                               int32_t *cols) nogil
     double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
@@ -218,6 +221,29 @@ def count_marked(ptr, idx, Py_ssize_t n_rows, marked):
     with nogil:
         fpm_count_marked(n_rows, &p[0], &j[0], &m[0], &out[0])
     return count
+
+
+def marked_range(ptr, idx, Py_ssize_t n_rows, marked, values):
+    """(lo, hi): the least and the largest of the local field `values` over each row itself and
+    its neighbours marked in the local mask `marked`."""
+    mask = np.ascontiguousarray(marked, dtype=bool).view(np.uint8)
+    f = np.ascontiguousarray(values, dtype=np.float64)
+    if f.shape[0] != mask.shape[0] or f.ndim != 1:
+        raise ValueError("values must be one number per local particle, like marked")
+    ptr, idx = _csr(ptr, idx, n_rows, mask.shape[0])
+    lo = f[:n_rows].copy()
+    hi = f[:n_rows].copy()
+    if n_rows == 0 or idx.shape[0] == 0:
+        return lo, hi
+    cdef int64_t[::1] p = ptr
+    cdef int32_t[::1] j = idx
+    cdef uint8_t[::1] m = mask
+    cdef double[::1] v = f
+    cdef double[::1] a = lo
+    cdef double[::1] b = hi
+    with nogil:
+        fpm_marked_range(n_rows, &p[0], &j[0], &m[0], &v[0], &a[0], &b[0])
+    return lo, hi
 
 
 def operator_pattern(ptr, idx, Py_ssize_t n_rows):

@@ -542,6 +542,21 @@ void fpm_count_marked(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
     }
 }
 
+void fpm_marked_range(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
+                      const uint8_t *marked, const double *values, double *lo, double *hi) {
+    for (int64_t i = 0; i < n_rows; ++i) {
+        double a = values[i], b = values[i];
+        for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) {
+            if (!marked[idx[k]]) continue;
+            const double f = values[idx[k]];
+            if (f < a) a = f;
+            if (f > b) b = f;
+        }
+        lo[i] = a;
+        hi[i] = b;
+    }
+}
+
 void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
                           int32_t *cols) {
     for (int64_t i = 0; i < n_rows; ++i) {

@@ -66,6 +66,12 @@ void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64
 void fpm_count_marked(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
                       const uint8_t *marked, int64_t *count);
 
+/* The range of a local field over each row's marked neighbours and the row itself:
+ * lo[i] = min(values[i], min_k values[idx[k]]) over the row's entries with marked[idx[k]],
+ * hi[i] the max (values: one per local particle, the rows first). */
+void fpm_marked_range(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
+                      const uint8_t *marked, const double *values, double *lo, double *hi);
+
 /* The column indices of the derivative operators' CSR layout (each row's neighbours, then the
  * row itself): cols[k + i] = idx[k], cols[ptr[i + 1] + i] = i. */
 void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,

@@ -36,3 +36,33 @@ def test_a_weak_row_interpolates_instead_of_extrapolating():
     linear = 2.0 + 3.0 * x[:, 0] - 1.5 * x[:, 1]
     assert abs(c @ linear[1:] - linear[0]) < 1e-12  # exact for linear pressures
     assert rows.c_lap[0] == 0.0 and rows.c_neu[0] == 0.0  # no source there
+
+
+def test_the_filter_s_fit_is_held_within_its_neighbours_range():
+    """Six fluid neighbours near a conic (a circle through five of them, the sixth 0.01 off)
+    make the second-order fit of the centre value nearly singular, though the stencil's moment
+    matrix is sound (min_eig 3.3e-3, 16 times the fallback threshold): its coefficients sum to
+    |r| = 1.9e3 (the front of the metre-scale dam break had a row at 2.6e5, which took a
+    particle from 6 to 780 m/s). bounded() holds each component within the range of the row's
+    own value and its neighbours'; a quadratic field, which the fit gives exactly, is kept."""
+    from fpm_petsc.effects.velocity_filter import bounded
+    from fpm_petsc.wls import fit_values, stencil_quality
+
+    angle = np.array([0.3, 1.2, 2.0, 3.0, 4.1, 5.3])
+    ring = np.stack([0.6 + 1.4 * np.cos(angle), 1.4 * np.sin(angle)], axis=1)
+    ring[:, 0] += 0.01 * np.array([1, -1, 1, -1, 1, -1])
+    x = np.concatenate([[[0.0, 0.0]], ring])
+    nbrs = find_neighbours(x, 1, PHYSICS.h)
+    fit = fit_values(x, nbrs, PHYSICS.h)
+    assert stencil_quality(x, nbrs, PHYSICS.h)[0] > 10 * PHYSICS.fallback_eigenvalue
+    assert np.abs(fit.toarray()).sum() > 1e3
+    view = SimpleNamespace(neighbours=nbrs, fluid_l=np.ones(len(x), dtype=bool))
+    v = np.random.default_rng(5).uniform(-1.0, 1.0, size=(len(x), 2))
+    raw = fit @ v
+    assert np.abs(raw).max() > 10.0  # the fit alone: far outside the values it fits
+    held = bounded(raw, v, view)
+    assert np.all(held >= v.min(axis=0)) and np.all(held <= v.max(axis=0))
+    quadratic = np.stack([1.0 + x[:, 0] - 2.0 * x[:, 1] ** 2, x[:, 0] * x[:, 1]], axis=1)
+    exact = fit @ quadratic
+    np.testing.assert_allclose(exact, quadratic[:1], atol=1e-8)
+    np.testing.assert_array_equal(bounded(exact, quadratic, view), exact)

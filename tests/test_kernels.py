@@ -91,6 +91,20 @@ def test_compiled_count_marked_matches_reference():
     assert np.array_equal(count, np.bincount(rows, weights=marked[idx], minlength=500))
 
 
+def test_compiled_marked_range_matches_reference():
+    x = _cloud(2)
+    ptr, idx = compiled.neighbours(x, 500, 0.1)
+    rng = np.random.default_rng(4)
+    marked, values = rng.random(len(x)) < 0.3, rng.normal(size=len(x))
+    lo, hi = compiled.marked_range(ptr, idx, 500, marked, values)
+    ref_lo, ref_hi = reference.marked_range(ptr, idx, 500, marked, values)
+    assert np.array_equal(lo, ref_lo) and np.array_equal(hi, ref_hi)
+    for i in (0, 17, 499):  # the row itself and its marked neighbours
+        among = np.append(values[idx[ptr[i]:ptr[i + 1]]][marked[idx[ptr[i]:ptr[i + 1]]]], values[i])
+        assert lo[i] == among.min() and hi[i] == among.max()
+    assert np.any(lo < values[:500]) and np.any(lo == values[:500])
+
+
 def test_wide_indices_are_checked_before_the_32_bit_cast():
     # The kernels take 32-bit local indices: an int64 list with an index beyond the points (or
     # one that would wrap to a valid index in 32 bits) is refused, not cast.

@@ -3,11 +3,13 @@ spectral radius of its matrix is at most 1 (docs/design-notes.md, the drop colli
 viscous operator's own spectrum is not the test, the step's is)."""
 import dataclasses
 import os
+from unittest import mock
 
 import numpy as np
 import pytest
 from mpi4py import MPI
 
+from fpm_petsc.effects import velocity_filter
 from fpm_petsc.geometry import FLUID
 from fpm_petsc.scene import load, parse
 from fpm_petsc.simulation import Simulation
@@ -33,7 +35,9 @@ def _column(layout="random", seed=7, filter=None):
 def step_matrix(scene, dt=None):
     """The matrix M of v_fluid -> v_fluid after one step of dt (the scene's first, by default)
     with frozen positions (the step is affine in v: M e_k = F(e_k) - F(0)), on the cloud as the
-    first step's management leaves it."""
+    first step's management leaves it. The filter's bound (velocity_filter.bounded, a limiter
+    where a fit overshoots its neighbours' range) is left out: with it the step is not affine,
+    and M e_k would clip unit vectors, not measure the step."""
     scene = dataclasses.replace(scene, pressure=dict(scene.pressure, rtol=1e-13))
     sim = Simulation(MPI.COMM_SELF, scene, quiet=True)
     stepper, state = sim.stepper, sim.state
@@ -54,8 +58,9 @@ def step_matrix(scene, dt=None):
         stepper.advance_velocity(state, local, ops, dt, StepInfo(), release=False)
         return state["v"][fluid].reshape(-1)
 
-    base = advance(np.zeros(2 * n))
-    return np.stack([advance(e) - base for e in np.eye(2 * n)], axis=1)
+    with mock.patch.object(velocity_filter, "bounded", lambda fitted, v_l, view: fitted):
+        base = advance(np.zeros(2 * n))
+        return np.stack([advance(e) - base for e in np.eye(2 * n)], axis=1)
 
 
 def _radius(scene):

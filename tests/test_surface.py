@@ -169,3 +169,37 @@ def test_two_surfaces_stay_apart_until_they_touch(comm, gap, apart):
         assert later == 2 * ring
     else:  # 1 spacing apart (< 1.2): they have met
         assert later < 2 * ring
+
+
+def test_fluid_too_thin_to_hold_a_pressure_takes_the_surface_row(comm):
+    """A fluid particle off the surface with fewer than MIN_HELD neighbours off it gets the
+    surface's Dirichlet row (the metre-scale dam break's sheet along the floor: two such
+    particles took 4e6 Pa in one step): a drop whose particles are all marked surface but one
+    id in seven, against a count over all particles within h."""
+    from types import SimpleNamespace
+
+    from scenes import drop_scene
+    from fpm_petsc.effects.free_surface import MIN_HELD, thin_fluid
+    from fpm_petsc.simulation import Simulation
+    from fpm_petsc.stepper import PressureConditions
+    from fpm_petsc.wls import DIRICHLET
+
+    sim = Simulation(comm, drop_scene(), quiet=True)
+    state = sim.state
+    view, _, _ = sim.stepper.geometry(state, stencils=False)  # a drop: no pair cut
+    state.arrays["free_surface"] = state["ids"] % 7 != 0
+    thin = thin_fluid(state, view)
+    x_all = np.concatenate(comm.allgather(state["x"]))
+    off_all = np.concatenate(comm.allgather(~state["free_surface"]))
+    near = np.linalg.norm(state["x"][:, None] - x_all[None], axis=2) < sim.physics.h
+    held = (near & off_all[None]).sum(axis=1) - ~state["free_surface"]  # itself excluded
+    expected = ~state["free_surface"] & (held < MIN_HELD)
+    assert np.array_equal(thin, expected)
+    assert comm.allreduce(int(thin.sum())) > 0
+    assert comm.allreduce(int((expected ^ ~state["free_surface"]).sum())) > 0  # both kinds
+    part = sim.stepper.part("free_surface")
+    conditions = PressureConditions.interior(state.n, 0.0)
+    part.pressure_conditions(SimpleNamespace(state=state, view=view), conditions)
+    assert np.all(conditions.row_kind[thin | state["free_surface"]] == DIRICHLET)
+    assert not np.any(conditions.row_kind[~thin & ~state["free_surface"]] == DIRICHLET)
+    view.destroy()

@@ -24,6 +24,23 @@ CONTACT = 1.2  # spacings: surfaces closer than this (ahead of a surface particl
 # spacings: the centres of the test circles stay this far inside the walls' lines (the gaps a
 # random fill leaves along a wall are no free surface; docs/design-notes.md, free surface)
 WALL_MARGIN = 1.0
+# neighbours off the free surface a fluid particle needs for an interior pressure row (as a
+# wall particle needs MIN_FLUID_NEIGHBOURS bulk fluid neighbours to take part)
+MIN_HELD = 3
+
+
+def thin_fluid(state, view):
+    """Owned fluid particles off the free surface with fewer than MIN_HELD neighbours off it
+    (bulk fluid or boundary particles that take part): a sheet one or two particles thick, whose
+    floor's wall particles left the step (effects/walls.py), has nothing below its own particles
+    but the gas-side surface, and their interior rows set a pressure level that nothing holds.
+    They take the surface's Dirichlet row p = p0. Without it two particles of the metre-scale dam
+    break's sheet along the floor, with one neighbour off the surface each, took 3.6e6 and 4.4e6 Pa
+    in one step (the column's hydrostatic pressure is 2e4) and kicked their surface neighbours to
+    110-143 m/s (docs/design-notes.md, "Fluid too thin to hold a pressure") (collective)."""
+    surface = state["free_surface"]
+    held = view.count_neighbours(~view.extend(surface))
+    return (state["kind"] == FLUID) & ~surface & (held < MIN_HELD)
 
 
 class FreeSurface(Part):
@@ -36,6 +53,7 @@ class FreeSurface(Part):
         self.beta = beta
         self.detect_every = detect_every
         self.body_starts = body_starts  # first id of each body (and the end): the first test
+        self._thin = np.zeros(0, dtype=bool)  # the last pressure solve's thin_fluid
 
     @classmethod
     def from_scene(cls, scene, setup):
@@ -106,7 +124,12 @@ class FreeSurface(Part):
         return kept
 
     def pressure_conditions(self, flow, conditions):
-        conditions.row_kind[flow.state["free_surface"]] = DIRICHLET
+        """Dirichlet rows on the free surface and on the fluid too thin to hold a pressure of
+        its own (thin_fluid)."""
+        surface = flow.state["free_surface"]
+        self._thin = thin_fluid(flow.state, flow.view)
+        conditions.row_kind[surface | self._thin] = DIRICHLET
 
     def report(self, state, info):
         info.n_free_surface = global_count(self.comm, state["free_surface"])
+        info.thin_rows = global_count(self.comm, self._thin)

@@ -103,6 +103,18 @@ def count_marked(ptr, idx, n_rows, marked):
     return np.bincount(rows[np.asarray(marked, dtype=bool)[idx]], minlength=n_rows)
 
 
+def marked_range(ptr, idx, n_rows, marked, values):
+    """(lo, hi): the least and the largest of the local field `values` over each row itself and
+    its neighbours marked in the local mask `marked`."""
+    values = np.asarray(values, dtype=np.float64)
+    lo, hi = values[:n_rows].copy(), values[:n_rows].copy()
+    rows = np.repeat(np.arange(n_rows), np.diff(ptr))
+    keep = np.asarray(marked, dtype=bool)[idx]
+    np.minimum.at(lo, rows[keep], values[idx][keep])
+    np.maximum.at(hi, rows[keep], values[idx][keep])
+    return lo, hi
+
+
 def operator_pattern(ptr, idx, n_rows):
     """int32 column indices of the derivative operators' CSR layout: each row's neighbours,
     then the row itself."""
