@@ -114,7 +114,7 @@ CASES = {  # the fast ones first, the costliest last
     "dam_lattice": Case(), "dam_jittered": Case(),
     "dam_inviscid": Case(impacts=front_at_wall(0.6)),
     "cloud_wall": Case(), "cloud_displaced_dam": Case(),
-    "dam_water_h25": Case(), "dam_water_h31": Case(),
+    "dam_water_h25": Case(), "dam_water_h25_every6": Case(), "dam_water_h31": Case(),
     "square_sigma10": Case(), "square_mu001": Case(), "square_mu001_h304": Case(),
     "collision_we500": Case(), "collision_b025": Case(), "collision_b050": Case(),
     "collision_b075": Case(), "collision_unequal": Case(), "collision_random": Case(),
