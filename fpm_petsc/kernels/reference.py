@@ -108,10 +108,11 @@ def marked_range(ptr, idx, n_rows, marked, values):
     its neighbours marked in the local mask `marked`."""
     values = np.asarray(values, dtype=np.float64)
     lo, hi = values[:n_rows].copy(), values[:n_rows].copy()
-    rows = np.repeat(np.arange(n_rows), np.diff(ptr))
     keep = np.asarray(marked, dtype=bool)[idx]
-    np.minimum.at(lo, rows[keep], values[idx][keep])
-    np.maximum.at(hi, rows[keep], values[idx][keep])
+    rows = np.repeat(np.arange(n_rows), np.diff(ptr))[keep]
+    picked = values[idx[keep]]
+    np.minimum.at(lo, rows, picked)
+    np.maximum.at(hi, rows, picked)
     return lo, hi
 
 
