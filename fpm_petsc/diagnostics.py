@@ -142,7 +142,7 @@ def fluid_triangles(state, view, spacing):
     0.01844, with them 0.02006) (collective: exchanges the surface flags and normals)."""
     surface_l = view.extend(state["free_surface"]) & view.fluid_l
     normal_l = view.extend(state["normal"])
-    tri = view.triangles()
+    tri = view.triangles(0.5 * VOLUME_EDGE * spacing)
     corners = view.x[tri]
     edges = np.stack([np.linalg.norm(corners[:, a] - corners[:, b], axis=1) for a, b in _EDGES],
                      axis=1)

@@ -8,6 +8,7 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from . import surface, wls
 from .geometry import FLUID
+from .kernels import get as kernels
 from .kernels.taylor import weight
 from .neighbours import Neighbours, find_neighbours
 from .parallel import Halo
@@ -17,6 +18,9 @@ JITTER = 1e-6  # of h: id_jitter's largest displacement
 # large_triangles(r) keeps the circumradii above LARGE r (the jitter moves a circumradius by far
 # less than 1%) and triangulates the rims of empty discs of RIM r (a margin for round-off).
 LARGE, RIM = 0.99, 0.98
+# triangles() takes the stars' triangles of circumradius below (1 + SLACK) r and triangulates
+# the cells reaching beyond (1 - SLACK) r, then splits them at r by one formula (circumcircles)
+SLACK = 1e-9
 
 
 def id_jitter(ids, h):
@@ -155,21 +159,38 @@ class LocalView:
             self._derived[key] = compute()
         return self._derived[key]
 
-    def triangles(self):
-        """The Delaunay triangles of the local particles (corner indices; none where all lie on
-        a line), computed once: the diagnostics and particle management share them. The points
-        are triangulated moved by id_jitter, so that four cocircular ones (every cell of a
-        lattice) are split the same way on every rank: split by Qhull's choice, a lattice box's
-        volume, which counts each triangle on the rank of its lowest-id corner, measured 1.21 on
-        2 ranks against 1.20 on one (two triangles counted twice at the ranks' seam)."""
-        return self.derived("triangles", lambda: _delaunay(self._moved()))
+    def triangles(self, radius):
+        """The Delaunay triangles of the local particles with an owned corner (corner indices,
+        each in increasing order), computed once: those of circumradius at most `radius` from
+        the owned particles' stars (kernels' delaunay_stars over the particles within 2 radius:
+        the ghosts must reach that far), the larger ones by triangulating only the particles
+        whose Voronoi cell reaches farther (every corner of such a triangle) and keeping the
+        triangles with no particle inside their circle. At 1e5 particles 1.5 us a particle
+        against Qhull's 8 for every particle (docs/benchmark.md). The points are moved by
+        id_jitter, so that four cocircular ones (every cell of a lattice) are split the same way
+        on every rank: split by Qhull's choice, a lattice box's volume, which counts each
+        triangle on the rank of its lowest-id corner, measured 1.21 on 2 ranks against 1.20 on
+        one (two triangles counted twice at the ranks' seam)."""
+        def triangulated():
+            moved, n_owned = self._moved(), self.n_owned
+            ptr, idx = kernels().neighbours(moved, len(moved), 2.0 * radius)
+            reach, small = kernels().delaunay_stars(moved, ptr, idx, len(moved), n_owned,
+                                                    (1.0 + SLACK) * radius,
+                                                    (1.0 - SLACK) * radius)
+            small = np.sort(small.astype(np.int64), axis=1)
+            small = small[circumcircles(moved[small])[1] <= radius]
+            rim = np.flatnonzero(reach)
+            large = _empty_circles(moved, np.sort(rim[_delaunay(moved[rim])], axis=1), radius)
+            return np.concatenate([small, large[(large < n_owned).any(axis=1)]])
+
+        return self.derived("triangles", triangulated)
 
     def large_triangles(self, radius):
-        """The triangles of triangles() whose circumradius exceeds LARGE radius (so every one
-        whose circumradius, of the points moved or not, exceeds radius), without triangulating
-        every particle: a corner of such a triangle is on the rim of an empty disc (its
-        circumdisc), so only the particles on the rim of an empty disc of RIM radius are
-        triangulated (surface.detect, every particle blocking), and of their triangles those
+        """The Delaunay triangles of the local particles whose circumradius exceeds LARGE radius
+        (so every one whose circumradius, of the points moved or not, exceeds radius), without
+        triangulating every particle: a corner of such a triangle is on the rim of an empty
+        disc (its circumdisc), so only the particles on the rim of an empty disc of RIM radius
+        are triangulated (surface.detect, every particle blocking), and of their triangles those
         with no particle inside the circumcircle are the triangles of all the particles.
         Particle management's holes are such triangles (at 99,150 particles, 0.9 s a pass for
         every triangle)."""
@@ -180,17 +201,23 @@ class LocalView:
         every = np.ones(n, dtype=bool)
         rim = np.flatnonzero(surface.detect(moved, np.arange(n), every, ~every,
                                             np.zeros_like(moved), RIM * radius))
-        triangles = rim[_delaunay(moved[rim])]
-        centre, circumradius = circumcircles(moved[triangles])
-        large = circumradius > LARGE * radius
-        triangles, centre, circumradius = triangles[large], centre[large], circumradius[large]
-        if not len(triangles):
-            return triangles
-        nearest, _ = cKDTree(moved).query(centre)
-        return triangles[nearest >= circumradius * (1.0 - 1e-10)]
+        return _empty_circles(moved, rim[_delaunay(moved[rim])], LARGE * radius)
 
     def _moved(self):
         return self.x + id_jitter(self.ids, self.neighbours.radius)
+
+
+def _empty_circles(points, triangles, radius):
+    """The triangles (corner indices into points) whose circumradius exceeds `radius` and whose
+    circumcircle holds none of the points: of a triangulation of some of the points, those that
+    are Delaunay triangles of all of them."""
+    centre, circumradius = circumcircles(points[triangles])
+    large = circumradius > radius
+    triangles, centre, circumradius = triangles[large], centre[large], circumradius[large]
+    if not len(triangles):
+        return triangles
+    nearest, _ = cKDTree(points).query(centre)
+    return triangles[nearest >= circumradius * (1.0 - 1e-10)]
 
 
 def _delaunay(points):

@@ -47,6 +47,9 @@ cdef extern from "fpm_kernels.h":
     int fpm_nearest_segment(int64_t n, const double *x, int64_t n_seg, const double *a,
                             const double *b, double *side, double *distance,
                             double *normal) nogil
+    int fpm_delaunay_stars(int64_t n_rows, int64_t n_emit, const double *x, const int64_t *ptr,
+                           const int32_t *idx, double emit_radius, double reach_radius,
+                           int8_t *reach, int64_t *n_triangles, int32_t **triangles) nogil
 
 
 def _check(int err):
@@ -406,3 +409,36 @@ def nearest_segment(points, starts, ends):
                                   &nr[0, 0])
     _check(err)
     return side, distance, normal
+
+
+def delaunay_stars(points, ptr, idx, Py_ssize_t n_rows, Py_ssize_t n_emit, double emit_radius,
+                   double reach_radius):
+    """(reach, triangles): from each row's Voronoi cell among its listed neighbours (every
+    point within 2 emit_radius), the Delaunay triangles of circumradius at most emit_radius at
+    the rows below n_emit, each listed once by its lowest corner (int32, t x 3), and int8 flags
+    of the rows with a cell reaching farther than reach_radius."""
+    cdef double[:, ::1] x = _points(points)
+    if x.shape[1] != 2:
+        raise ValueError("the Delaunay stars are 2D")
+    if n_emit < 0 or n_emit > n_rows or n_rows > x.shape[0]:
+        raise ValueError("n_emit <= n_rows <= len(points) is needed")
+    ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
+    reach = np.zeros(n_rows, dtype=np.int8)
+    if n_rows == 0:
+        return reach, np.zeros((0, 3), dtype=np.int32)
+    cdef int64_t[::1] p = ptr
+    cdef int32_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int32)
+    cdef int8_t[::1] f = reach
+    cdef int32_t *raw = NULL
+    cdef int64_t count = 0
+    cdef int err
+    with nogil:
+        err = fpm_delaunay_stars(n_rows, n_emit, &x[0, 0], &p[0], &j[0], emit_radius,
+                                 reach_radius, &f[0], &count, &raw)
+    _check(err)
+    triangles = np.empty((count, 3), dtype=np.int32)
+    cdef int32_t[:, ::1] t = triangles
+    if count > 0:
+        memcpy(&t[0, 0], raw, count * 3 * sizeof(int32_t))
+    fpm_free(raw)
+    return reach, triangles

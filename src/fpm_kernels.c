@@ -911,3 +911,134 @@ int fpm_nearest_segment(int64_t n, const double *x, int64_t n_seg, const double 
     free(outward);
     return FPM_OK;
 }
+
+/* ------------------------------------------------------ the Delaunay stars */
+
+/* A line p . (nx, ny) = c of a cell's boundary: the bisector of x_i and a neighbour
+ * (n = x_j - x_i, c = |n|^2 / 2, about x_i) or a side of the starting square. */
+typedef struct { double nx, ny, c; } Line;
+
+/* The crossing of lines a and b (never parallel where asked: two bisectors become adjacent
+ * only where they cross inside the square). */
+static void crossing(const Line *a, const Line *b, double *p) {
+    const double det = a->nx * b->ny - a->ny * b->nx;
+    p[0] = (a->c * b->ny - b->c * a->ny) / det;
+    p[1] = (a->nx * b->c - b->nx * a->c) / det;
+}
+
+/* Row i's Voronoi cell among its listed neighbours, clipped to the square |p - x_i|_inf <= L:
+ * the polygon's nv vertices (v, counterclockwise), the line of the edge from each vertex to the
+ * next (side; 0-3 the square's, 4 + k the bisector of the row's k-th nearest neighbour, whose
+ * local index is near[k]); buffers of cap >= 5 + the row's length. Neighbours are taken nearest
+ * first, and stop once none can cut the polygon (|x_j - x_i| / 2 beyond its farthest vertex). */
+static int64_t voronoi_cell(int64_t i, int64_t k0, int64_t k1, const double *x,
+                            const fpm_index *idx, double L, Line *lines, int64_t *near,
+                            double *v, int64_t *side, double *v2, int64_t *side2, double *s) {
+    int64_t m = 0;
+    for (int64_t k = k0; k < k1; ++k) { /* insertion by distance */
+        const int64_t j = idx[k];
+        const double dx = x[2 * j] - x[2 * i], dy = x[2 * j + 1] - x[2 * i + 1];
+        const double c = 0.5 * (dx * dx + dy * dy);
+        if (c == 0.0) continue; /* a particle on x_i itself bounds nothing */
+        int64_t at = m++;
+        for (; at > 0 && lines[4 + at - 1].c > c; --at) {
+            lines[4 + at] = lines[4 + at - 1];
+            near[at] = near[at - 1];
+        }
+        lines[4 + at] = (Line){dx, dy, c};
+        near[at] = j;
+    }
+    lines[0] = (Line){1.0, 0.0, L};
+    lines[1] = (Line){0.0, 1.0, L};
+    lines[2] = (Line){-1.0, 0.0, L};
+    lines[3] = (Line){0.0, -1.0, L};
+    const double corner[8] = {L, -L, L, L, -L, L, -L, -L};
+    int64_t nv = 4;
+    for (int64_t a = 0; a < 8; ++a) v[a] = corner[a];
+    for (int64_t a = 0; a < 4; ++a) side[a] = a;
+    double far2 = 2.0 * L * L; /* the farthest vertex's squared distance */
+    for (int64_t k = 0; k < m; ++k) {
+        const Line *cut = &lines[4 + k];
+        if (cut->c > 2.0 * far2) break; /* (|x_j - x_i| / 2)^2 = c / 2 beyond far2 */
+        int any_out = 0;
+        for (int64_t a = 0; a < nv; ++a) {
+            s[a] = v[2 * a] * cut->nx + v[2 * a + 1] * cut->ny - cut->c;
+            any_out |= s[a] > 0.0;
+        }
+        if (!any_out) continue;
+        int64_t nw = 0;
+        for (int64_t a = 0; a < nv; ++a) { /* Sutherland-Hodgman, keeping the edges' lines */
+            const int64_t b = (a + 1) % nv;
+            const int in_a = s[a] <= 0.0, in_b = s[b] <= 0.0;
+            if (in_a) {
+                v2[2 * nw] = v[2 * a];
+                v2[2 * nw + 1] = v[2 * a + 1];
+                side2[nw++] = side[a];
+            }
+            if (in_a != in_b) { /* the edge crosses the cut: its crossing starts the cut's edge
+                                 * (leaving) or the rest of this edge (entering) */
+                crossing(&lines[side[a]], cut, &v2[2 * nw]);
+                side2[nw++] = in_a ? 4 + k : side[a];
+            }
+        }
+        nv = nw;
+        far2 = 0.0;
+        for (int64_t a = 0; a < nv; ++a) {
+            v[2 * a] = v2[2 * a];
+            v[2 * a + 1] = v2[2 * a + 1];
+            side[a] = side2[a];
+            const double r2 = v[2 * a] * v[2 * a] + v[2 * a + 1] * v[2 * a + 1];
+            if (r2 > far2) far2 = r2;
+        }
+    }
+    return nv;
+}
+
+int fpm_delaunay_stars(int64_t n_rows, int64_t n_emit, const double *x, const int64_t *ptr,
+                       const fpm_index *idx, double emit_radius, double reach_radius,
+                       int8_t *reach, int64_t *n_triangles, fpm_index **triangles) {
+    int64_t longest = 0, len = 0, cap = 4 * (n_emit > 0 ? n_emit : 1);
+    for (int64_t i = 0; i < n_rows; ++i)
+        if (ptr[i + 1] - ptr[i] > longest) longest = ptr[i + 1] - ptr[i];
+    const int64_t vcap = longest + 5;
+    Line *lines = malloc((size_t)vcap * sizeof(Line));
+    int64_t *near = malloc((size_t)vcap * 3 * sizeof(int64_t));
+    double *v = malloc((size_t)vcap * 5 * sizeof(double));
+    *triangles = malloc((size_t)cap * 3 * sizeof(fpm_index));
+    if (!lines || !near || !v || !*triangles) {
+        free(lines); free(near); free(v); free(*triangles); *triangles = NULL;
+        return FPM_ERR_NOMEM;
+    }
+    int64_t *side = near + vcap, *side2 = near + 2 * vcap;
+    double *v2 = v + 2 * vcap, *s = v + 4 * vcap;
+    const double emit2 = emit_radius * emit_radius, reach2 = reach_radius * reach_radius;
+    for (int64_t i = 0; i < n_rows; ++i) {
+        const int64_t nv = voronoi_cell(i, ptr[i], ptr[i + 1], x, idx, 2.0 * emit_radius, lines,
+                                        near, v, side, v2, side2, s);
+        reach[i] = 0;
+        for (int64_t a = 0; a < nv; ++a) {
+            const double r2 = v[2 * a] * v[2 * a] + v[2 * a + 1] * v[2 * a + 1];
+            if (r2 > reach2) reach[i] = 1;
+            const int64_t before = side[(a + nv - 1) % nv], after = side[a];
+            if (i >= n_emit || r2 > emit2 || before < 4 || after < 4) continue;
+            const int64_t j = near[before - 4], k = near[after - 4];
+            if (j < i || k < i) continue; /* the triangle's lowest corner lists it */
+            if (len == cap) {
+                fpm_index *grown = realloc(*triangles, (size_t)(2 * cap) * 3 * sizeof(fpm_index));
+                if (!grown) {
+                    free(lines); free(near); free(v); free(*triangles); *triangles = NULL;
+                    return FPM_ERR_NOMEM;
+                }
+                *triangles = grown;
+                cap *= 2;
+            }
+            (*triangles)[3 * len] = (fpm_index)i;
+            (*triangles)[3 * len + 1] = (fpm_index)j;
+            (*triangles)[3 * len + 2] = (fpm_index)k;
+            ++len;
+        }
+    }
+    free(lines); free(near); free(v);
+    *n_triangles = len;
+    return FPM_OK;
+}

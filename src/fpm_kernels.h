@@ -127,4 +127,19 @@ int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x, const
                      const fpm_index *idx, const int8_t *role, const double *normal,
                      double radius, double wall_margin, int8_t *flag);
 
+/* The Delaunay triangles of small circumcircles, each particle's star (2D): row i's Voronoi
+ * cell among its listed neighbours idx[ptr[i]:ptr[i+1]] (clipped to a square of half-width
+ * 2 emit_radius about x_i), whose vertices are the circumcentres of the Delaunay triangles at
+ * x_i. With every particle within 2 emit_radius of x_i listed, a vertex within emit_radius of x_i
+ * is one of all the particles' Voronoi vertices (no particle is nearer to it than x_i), and each
+ * triangle with its circumradius at most emit_radius appears. Rows i < n_emit list the
+ * triangles (i, j, k) of such vertices with i < j and i < k (each once, by its lowest corner;
+ * with the ghosts after the owned rows, every triangle with an owned corner) in *triangles
+ * (3 per triangle, *n_triangles of them; allocated with malloc, freed with fpm_free);
+ * reach[i] = 1 where a vertex lies farther than reach_radius from x_i: every corner of a
+ * Delaunay triangle with a larger circumradius (and every particle of the hull) has it. */
+int fpm_delaunay_stars(int64_t n_rows, int64_t n_emit, const double *x, const int64_t *ptr,
+                       const fpm_index *idx, double emit_radius, double reach_radius,
+                       int8_t *reach, int64_t *n_triangles, fpm_index **triangles);
+
 #endif

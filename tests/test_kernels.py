@@ -216,6 +216,47 @@ def test_compiled_free_surface_test_matches_reference_on_a_random_cloud():
     np.testing.assert_array_equal(split, want.astype(bool))
 
 
+def _triangle_set(triangles):
+    return {tuple(t) for t in np.sort(triangles, axis=1).tolist()}
+
+
+@pytest.mark.parametrize("layout", ["random", "lattice"])
+def test_compiled_delaunay_stars_match_reference_and_the_whole_triangulation(layout):
+    """Uniform random points and a lattice moved by 1e-7 of its spacing (four cocircular
+    points in every cell): the stars' triangles of circumradius at most r are those of Qhull's
+    triangulation of every point, each once; the rows flagged as reaching beyond r hold every
+    corner of its larger triangles and its hull; the NumPy twin (each row's own Qhull
+    triangulation) agrees on rows with fewer neighbours than the cloud's 2 r too."""
+    from scipy.spatial import Delaunay
+
+    from fpm_petsc.view import circumcircles
+
+    rng = np.random.default_rng(8)
+    if layout == "random":
+        x, spacing = rng.random((900, 2)), 1 / 30
+    else:
+        grid = np.stack(np.meshgrid(np.arange(36), np.arange(25)), axis=-1).reshape(-1, 2)
+        x, spacing = (grid + 1e-7 * rng.random(grid.shape)) / 36, 1 / 36
+    r = 1.5 * spacing
+    ptr, idx = compiled.neighbours(x, len(x), 2 * r)
+    reach, triangles = compiled.delaunay_stars(x, ptr, idx, len(x), len(x), r, r)
+    mesh = Delaunay(x)
+    every = np.sort(mesh.simplices, axis=1)
+    circumradius = circumcircles(x[every])[1]
+    assert _triangle_set(triangles) == _triangle_set(every[circumradius <= r])
+    assert len(_triangle_set(triangles)) == len(triangles) > 1.5 * len(x)
+    corners = np.unique(np.concatenate([every[circumradius > r].ravel(),
+                                        mesh.convex_hull.ravel()]))
+    assert reach[corners].all() and 0 < reach.sum() < 0.5 * len(x)
+    n_rows, n_emit = 700, 400  # rows with short lists, rows that list nothing
+    ptr, idx = compiled.neighbours(x, n_rows, 1.2 * r)
+    got = compiled.delaunay_stars(x, ptr, idx, n_rows, n_emit, r, 0.8 * r)
+    want = reference.delaunay_stars(x, ptr, idx, n_rows, n_emit, r, 0.8 * r)
+    np.testing.assert_array_equal(got[0], want[0])
+    assert _triangle_set(got[1]) == _triangle_set(want[1])
+    assert len(got[1]) and np.min(got[1]) == 0 and np.all(np.min(got[1], axis=1) < n_emit)
+
+
 def test_compiled_gauss_seidel_sweep_matches_reference():
     x = _cloud(2)
     h = 0.12

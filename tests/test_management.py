@@ -126,6 +126,22 @@ def test_management_keeps_the_mass_and_a_merge_the_momentum(comm):
     assert global_sum(comm, (sim.state["mass"] <= 0).sum() * 1.0) == 0
 
 
+def _view_of_a_drop_with_a_hole(comm):
+    sim = Simulation(comm, drop_scene(layout="random"), quiet=True)
+    state = sim.state
+    keep = np.linalg.norm(state["x"] - HOLE_CENTRE, axis=1) > HOLE
+    state.arrays = {k: v[keep] for k, v in state.arrays.items()}
+    sim.stepper.views.forget()
+    return sim.stepper.views.current(state), sim.physics.spacing
+
+
+def _every_triangle(view):
+    """Qhull's triangulation of every local particle (moved as the view's triangles are)."""
+    from fpm_petsc.view import _delaunay
+
+    return np.sort(_delaunay(view._moved()), axis=1)
+
+
 @pytest.mark.parametrize("spacings", [0.6, 0.8, 1.0])
 def test_the_large_triangles_are_those_of_the_whole_triangulation(comm, spacings):
     """LocalView.large_triangles (the rims of empty discs triangulated alone) gives the
@@ -133,20 +149,35 @@ def test_the_large_triangles_are_those_of_the_whole_triangulation(comm, spacings
     LARGE r, on a random drop with a hole, on every rank."""
     from fpm_petsc.view import LARGE, circumcircles
 
-    sim = Simulation(comm, drop_scene(layout="random"), quiet=True)
-    state = sim.state
-    keep = np.linalg.norm(state["x"] - HOLE_CENTRE, axis=1) > HOLE
-    state.arrays = {k: v[keep] for k, v in state.arrays.items()}
-    sim.stepper.views.forget()
-    view = sim.stepper.views.current(state)
+    view, _ = _view_of_a_drop_with_a_hole(comm)
     radius = spacings * 0.1
-    every = view.triangles()
+    every = _every_triangle(view)
     _, circumradius = circumcircles(view._moved()[every])
     expected = every[circumradius > LARGE * radius]
     found = view.large_triangles(radius)
     assert {tuple(sorted(t)) for t in found.tolist()} == \
         {tuple(sorted(t)) for t in expected.tolist()}
     assert comm.allreduce(len(expected)) > 0
+
+
+@pytest.mark.parametrize("spacings", [0.6, 0.8])
+def test_the_triangles_are_those_of_the_whole_triangulation(comm, spacings):
+    """LocalView.triangles (the stars of the particles for circumradii up to r, the cells
+    reaching farther triangulated alone) gives the triangles of Qhull's triangulation of every
+    local particle that have an owned corner, each once, on a random drop with a hole whose
+    triangles have circumradii on both sides of r, on every rank."""
+    from fpm_petsc.view import circumcircles
+
+    view, spacing = _view_of_a_drop_with_a_hole(comm)
+    radius = spacings * spacing
+    every = _every_triangle(view)
+    expected = every[(every < view.n_owned).any(axis=1)]
+    found = view.triangles(radius)
+    assert len({tuple(t) for t in found.tolist()}) == len(found)
+    assert {tuple(t) for t in found.tolist()} == {tuple(t) for t in expected.tolist()}
+    circumradius = circumcircles(view._moved()[expected])[1]
+    assert comm.allreduce(int((circumradius > radius).sum())) > 0
+    assert comm.allreduce(int((circumradius <= radius).sum())) > 0
 
 
 @pytest.mark.parametrize("periodic", [False, True])

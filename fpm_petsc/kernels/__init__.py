@@ -3,7 +3,8 @@
 `compiled` and `reference` offer the same functions with the same signatures:
 neighbours, neighbours_of, neighbour_weights, wls_derivatives, wls_quality, count_marked,
 marked_range, operator_pattern, wls_poisson, free_surface, sor_sweep, global_csr (the pressure
-matrix's rows), nearest_segment (the walls' push-back, inflow, outflow and management).
+matrix's rows), nearest_segment (the walls' push-back, inflow, outflow and management),
+delaunay_stars (the volume's triangles).
 `get(backend)` picks one.
 """
 from . import reference

@@ -4,7 +4,7 @@ Written for clarity, not speed: the tests compare the compiled kernels against t
 stencil benchmark measures how much faster the compiled ones are.
 """
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import Delaunay, cKDTree
 
 from .taylor import monomials, weight
 
@@ -246,3 +246,37 @@ def nearest_segment(points, starts, ends):
         normal[closer] = outward
         nearest = np.minimum(nearest, distance)
     return side, nearest, normal
+
+
+def delaunay_stars(points, ptr, idx, n_rows, n_emit, emit_radius, reach_radius):
+    """(reach, triangles) from each row's own Delaunay triangulation of itself and its listed
+    neighbours: its triangles of circumradius at most emit_radius at the rows below n_emit, each
+    listed by its lowest corner, and the rows with a triangle of larger circumradius than
+    reach_radius or on that triangulation's hull (an unbounded Voronoi cell), or with a
+    circumcentre beyond the compiled kernel's square of half-width 2 emit_radius."""
+    points = np.asarray(points, dtype=np.float64)
+    reach = np.zeros(n_rows, dtype=np.int8)
+    found = []
+    for i in range(n_rows):
+        local = np.concatenate([[i], idx[ptr[i]:ptr[i + 1]]]).astype(np.int64)
+        if len(local) < 3:
+            reach[i] = 1
+            continue
+        mesh = Delaunay(points[local])
+        star = mesh.simplices[(mesh.simplices == 0).any(axis=1)]
+        corners = points[local[star]]
+        a, b = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+        d = 2 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+        aa, bb = (a * a).sum(axis=1), (b * b).sum(axis=1)
+        centre = corners[:, 0] + np.stack([(b[:, 1] * aa - a[:, 1] * bb) / d,
+                                           (a[:, 0] * bb - b[:, 0] * aa) / d], axis=1)
+        offset = centre - points[i]
+        radius = np.hypot(offset[:, 0], offset[:, 1])
+        reach[i] = (radius > reach_radius).any() or (mesh.convex_hull == 0).any() or \
+            (np.abs(offset) > 2 * emit_radius).any()
+        if i < n_emit:
+            for t in local[star[radius <= emit_radius]]:
+                if (t >= i).all():
+                    found.append(np.sort(t))
+    triangles = np.array(found, dtype=np.int32).reshape(-1, 3)
+    return reach, triangles
