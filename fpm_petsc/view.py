@@ -165,8 +165,9 @@ class LocalView:
         the owned particles' stars (kernels' delaunay_stars over the particles within 2 radius:
         the ghosts must reach that far), the larger ones by triangulating only the particles
         whose Voronoi cell reaches farther (every corner of such a triangle) and keeping the
-        triangles with no particle inside their circle. At 1e5 particles 1.5 us a particle
-        against Qhull's 8 for every particle (docs/benchmark.md). The points are moved by
+        triangles with no particle inside their circle. At 1e5 particles the diagnostics'
+        stage 1.2 -> 0.6 us a particle a step against Qhull's of every particle
+        (docs/benchmark.md). The points are moved by
         id_jitter, so that four cocircular ones (every cell of a lattice) are split the same way
         on every rank: split by Qhull's choice, a lattice box's volume, which counts each
         triangle on the rank of its lowest-id corner, measured 1.21 on 2 ranks against 1.20 on
