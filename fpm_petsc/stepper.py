@@ -221,7 +221,8 @@ class Stepper:
         fluid = state["kind"] == FLUID
         try:
             ops = derivative_stencils(view.x, view.neighbours, self.physics.h,
-                                      alpha=self.physics.alpha, ids=state["ids"], checked=fluid)
+                                      alpha=self.physics.alpha, ids=state["ids"], checked=fluid,
+                                      eig_cap=self.physics.fallback_eigenvalue)
             message = None
         except DegenerateStencilError as error:
             ops, message = None, str(error)
@@ -258,7 +259,8 @@ class Stepper:
         linear gradient and no Laplacian (no gradient either where even that is degenerate);
         the rows of inactive particles are zero."""
         ph = self.physics
-        ops = derivative_stencils(view.x, view.neighbours, ph.h, alpha=ph.alpha, eig_floor=-1.0)
+        ops = derivative_stencils(view.x, view.neighbours, ph.h, alpha=ph.alpha, eig_floor=-1.0,
+                                  eig_cap=ph.fallback_eigenvalue)
         weak = np.flatnonzero((ops.min_eig < ph.fallback_eigenvalue) & view.active)
         _linear_fallback(ops, view, weak, ph)
         _zero_rows(ops, np.flatnonzero(~view.active))

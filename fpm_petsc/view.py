@@ -142,7 +142,7 @@ class LocalView:
             mixed = fluid & (self.count_neighbours(~self.fluid_l) > 0)
             if mixed.any():  # the quality of the fluid part of the mixed neighbourhoods
                 quality = wls.stencil_quality(self.x, self.fluid_neighbours(mixed), h,
-                                              alpha=alpha)
+                                              alpha=alpha, eig_cap=weak)
                 good[mixed] = quality[mixed] >= weak
             values = wls.fit_values(self.x, self.neighbours, h, alpha=alpha, rows=good,
                                     among=self.fluid_l)

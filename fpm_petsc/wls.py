@@ -70,8 +70,11 @@ class DerivativeStencils:
 
 def derivative_stencils(x_local, neighbours, h, alpha=DEFAULT_ALPHA, ids=None,
                         eig_floor=DEFAULT_EIG_FLOOR, all_second=False, checked=None,
-                        backend="compiled"):
-    """The WLS derivative operators of the owned particles (local; eq. 11 of the paper).
+                        eig_cap=np.inf, backend="compiled"):
+    """The WLS derivative operators of the owned particles (local; eq. 11 of the paper), with
+    min_eig capped at `eig_cap` (min(smallest eigenvalue, eig_cap): a row known to be above it
+    needs no eigenvalue, a Cholesky factorisation of A - eig_cap I instead; the derivative
+    rows 0.94-0.96 -> 0.60 us at 26 neighbours, scripts/bench_kernels.py).
 
     Raises DegenerateStencilError naming the particles (among the `checked` rows, a mask; all
     by default) whose neighbourhood is too small (fewer neighbours than unknowns) or degenerate
@@ -81,7 +84,7 @@ def derivative_stencils(x_local, neighbours, h, alpha=DEFAULT_ALPHA, ids=None,
     weights = neighbours.weights(x_local, h, alpha, backend)
     data, min_eig = kernels(backend).wls_derivatives(
         x_local, neighbours.ptr, neighbours.idx, neighbours.n_rows, float(h), float(alpha),
-        float(eig_floor), bool(all_second), weights=weights)
+        float(eig_floor), bool(all_second), weights=weights, eig_cap=float(eig_cap))
     _check_neighbourhoods(x_local, neighbours, min_eig, eig_floor, ids, dim, checked)
     n = neighbours.n_rows
     if len(x_local) >= 2 ** 31 - 1:
@@ -99,13 +102,16 @@ def derivative_stencils(x_local, neighbours, h, alpha=DEFAULT_ALPHA, ids=None,
                               min_eig=min_eig)
 
 
-def stencil_quality(x_local, neighbours, h, alpha=DEFAULT_ALPHA, backend="compiled"):
+def stencil_quality(x_local, neighbours, h, alpha=DEFAULT_ALPHA, eig_cap=np.inf,
+                    backend="compiled"):
     """Each owned row's min_eig of derivative_stencils (the smallest eigenvalue of its
-    normalised moment matrix, sum_j w_j m_j m_j^T / sum_j w_j), without the operators."""
+    normalised moment matrix, sum_j w_j m_j m_j^T / sum_j w_j, capped at eig_cap), without the
+    operators."""
     x_local = np.ascontiguousarray(x_local, dtype=np.float64)
     return kernels(backend).wls_quality(x_local, neighbours.ptr, neighbours.idx,
                                         neighbours.n_rows, float(h), float(alpha),
-                                        weights=neighbours.weights(x_local, h, alpha, backend))
+                                        weights=neighbours.weights(x_local, h, alpha, backend),
+                                        eig_cap=float(eig_cap))
 
 
 def _check_neighbourhoods(x, neighbours, min_eig, eig_floor, ids, dim, checked):

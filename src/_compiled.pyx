@@ -17,11 +17,11 @@ cdef extern from "fpm_kernels.h":
     void fpm_free(void *p) nogil
     int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                             const int32_t *idx, const double *weights, double h, double alpha,
-                            double eig_floor, int all_second, double *const *data,
-                            double *min_eig) nogil
+                            double eig_floor, double eig_cap, int all_second,
+                            double *const *data, double *min_eig) nogil
     int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const int32_t *idx, const double *weights, double h, double alpha,
-                        double *min_eig) nogil
+                        double eig_cap, double *min_eig) nogil
     void fpm_neighbour_weights(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                                const int32_t *idx, double h, double alpha, double *w) nogil
     int fpm_free_surface(int64_t n_rows, const int64_t *rows, const double *x,
@@ -160,11 +160,13 @@ def neighbour_weights(points, ptr, idx, Py_ssize_t n_rows, double h, double alph
 
 
 def wls_derivatives(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha,
-                    double eig_floor, bint all_second=False, weights=None):
+                    double eig_floor, bint all_second=False, weights=None,
+                    double eig_cap=np.inf):
     """(data, min_eig): the WLS derivative operators as CSR data, n_ops arrays of nnz + n_rows, each
     row's neighbours then its diagonal (see fpm_kernels.h), and each row's smallest eigenvalue
-    of the normalised moment matrix. Operators: gradient components, then the Laplacian or
-    (all_second) each second derivative. `weights`: neighbour_weights' of these lists, or None."""
+    of the normalised moment matrix, capped at eig_cap. Operators: gradient components, then the
+    Laplacian or (all_second) each second derivative. `weights`: neighbour_weights' of these
+    lists, or None."""
     cdef double[:, ::1] x = _points(points)
     ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
     cdef const double *given = _given(weights, idx.shape[0])
@@ -185,14 +187,15 @@ def wls_derivatives(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha,
     cdef int err
     with nogil:
         err = fpm_wls_derivatives(dim, n_rows, &x[0, 0], &p[0], &j[0], given, h, alpha,
-                                  eig_floor, all_second, outputs, &e[0])
+                                  eig_floor, eig_cap, all_second, outputs, &e[0])
     _check(err)
     return data, min_eig
 
 
-def wls_quality(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, weights=None):
-    """Each row's smallest eigenvalue of the normalised moment matrix: the min_eig of
-    wls_derivatives, without the operators."""
+def wls_quality(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, weights=None,
+                double eig_cap=np.inf):
+    """Each row's smallest eigenvalue of the normalised moment matrix, capped at eig_cap: the
+    min_eig of wls_derivatives, without the operators."""
     cdef double[:, ::1] x = _points(points)
     ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
     cdef const double *given = _given(weights, idx.shape[0])
@@ -205,7 +208,7 @@ def wls_quality(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, wei
     cdef int err
     with nogil:
         err = fpm_wls_quality(<int>x.shape[1], n_rows, &x[0, 0], &p[0], &j[0], given, h, alpha,
-                              &e[0])
+                              eig_cap, &e[0])
     _check(err)
     return min_eig
 

@@ -446,9 +446,23 @@ static void eigen_range(int nm, const double *a, double *emin, double *emax) {
     *emin = outer_eigenvalue(nm, d, e2, fmax(lower, -1e-12 * upper), 1.0, upper);
 }
 
+/* 1 where the smallest eigenvalue of the symmetric nm x nm matrix a is known to exceed cap,
+ * cap being at least 1e-12 of its trace (so of its largest eigenvalue too): a - cap I is
+ * positive definite (a Cholesky factorisation of it, a fifth of eigen_range's cost). 0 where
+ * that is not known: eigen_range decides. */
+static int known_above(int nm, const double *a, double cap) {
+    double trace = 0.0;
+    for (int p = 0; p < nm; ++p) trace += a[p * nm + p];
+    if (!(cap > 1e-12 * trace)) return 0; /* also an infinite cap */
+    double l[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS], inv_diag[FPM_MAX_UNKNOWNS];
+    memcpy(l, a, sizeof(double) * (size_t)(nm * nm));
+    for (int p = 0; p < nm; ++p) l[p * nm + p] -= cap;
+    return cholesky(nm, l, inv_diag) == 0;
+}
+
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const fpm_index *idx, const double *weights, double h, double alpha,
-                        double eig_floor, int all_second, double *const *data,
+                        double eig_floor, double eig_cap, int all_second, double *const *data,
                         double *min_eig) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nm = dim == 2 ? 5 : 9;
@@ -472,7 +486,14 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
         const double wsum = moment_matrix(dim, nm, x, i, idx + k0, weights ? weights + k0 : NULL,
                                           nk, inv_h, alpha, &s, a);
         double emin = 0.0, emax = 0.0;
-        if (wsum > 0.0) eigen_range(nm, a, &emin, &emax);
+        int definite = 0; /* emin above 1e-12 emax: the Cholesky path */
+        if (wsum > 0.0 && eig_cap > eig_floor && known_above(nm, a, eig_cap)) {
+            emin = eig_cap;
+            definite = 1;
+        } else if (wsum > 0.0) {
+            eigen_range(nm, a, &emin, &emax);
+            definite = emin > 1e-12 * emax;
+        }
         min_eig[i] = emin;
         /* g[o][.] = op[o] A^{-1} / sum w: the row that turns sum_k w_k m_k (f_k - f_i) into
          * operator o. A^{-1} op[o]^T by Cholesky where A is well conditioned (A symmetric),
@@ -482,7 +503,7 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
             double l[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS];
             memcpy(l, a, sizeof(double) * (size_t)(nm * nm));
             double inv_diag[FPM_MAX_UNKNOWNS];
-            if (emin > 1e-12 * emax && cholesky(nm, l, inv_diag) == 0) {
+            if (definite && cholesky(nm, l, inv_diag) == 0) {
                 const double inv_wsum = 1.0 / wsum;
                 for (int o = 0; o < n_ops; ++o)
                     for (int q = 0; q < nm; ++q) g[o][q] = op[o][q] * inv_wsum;
@@ -516,7 +537,7 @@ int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t 
 
 int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                     const fpm_index *idx, const double *weights, double h, double alpha,
-                    double *min_eig) {
+                    double eig_cap, double *min_eig) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nm = dim == 2 ? 5 : 9;
     Scratch s = {0, NULL, NULL};
@@ -526,8 +547,10 @@ int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr
         double a[FPM_MAX_UNKNOWNS * FPM_MAX_UNKNOWNS], emax = 0.0;
         min_eig[i] = 0.0;
         if (moment_matrix(dim, nm, x, i, idx + ptr[i], weights ? weights + ptr[i] : NULL, nk,
-                          1.0 / h, alpha, &s, a) > 0.0)
-            eigen_range(nm, a, &min_eig[i], &emax);
+                          1.0 / h, alpha, &s, a) > 0.0) {
+            if (known_above(nm, a, eig_cap)) min_eig[i] = eig_cap;
+            else eigen_range(nm, a, &min_eig[i], &emax);
+        }
     }
     scratch_free(&s);
     return FPM_OK;

@@ -41,17 +41,19 @@ void fpm_free(void *p);
  * layout "each row's neighbours, then its diagonal": operator o, row i, neighbour entry k sits at
  * data[o][k + i] and the diagonal (-sum_j c_ij) at data[o][ptr[i + 1] + i]. The operators are d/dx_a (a < dim) and then, if all_second is 0, the Laplacian;
  * otherwise each second derivative (2D: xx, xy, yy). min_eig[i] is the smallest eigenvalue of
- * A / sum_j w_j (the neighbourhood's quality; 0 for collinear neighbours); rows whose min_eig is
- * not above eig_floor get zero coefficients. */
+ * A / sum_j w_j (the neighbourhood's quality; 0 for collinear neighbours), capped at eig_cap:
+ * min(smallest eigenvalue, eig_cap), so that a row whose A / sum w - eig_cap I is positive definite
+ * needs no eigenvalue (INFINITY: exact); rows whose min_eig is not above eig_floor get zero
+ * coefficients. */
 int fpm_wls_derivatives(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const fpm_index *idx, const double *weights, double h, double alpha,
-                        double eig_floor, int all_second, double *const *data,
+                        double eig_floor, double eig_cap, int all_second, double *const *data,
                         double *min_eig);
 
 /* min_eig of fpm_wls_derivatives alone (the neighbourhoods' quality), no operators. */
 int fpm_wls_quality(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                     const fpm_index *idx, const double *weights, double h, double alpha,
-                    double *min_eig);
+                    double eig_cap, double *min_eig);
 
 /* The weight w = exp(-alpha |d|^2) (0 beyond |d| = 1) of every neighbour entry k, d = (x_j -
  * x_i) / h: the WLS kernels' own, computed once for the kernels that share a neighbour list

@@ -52,6 +52,35 @@ def _with_degenerate_rows(x, h):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
+def test_a_capped_quality_is_the_smaller_of_the_eigenvalue_and_the_cap(dim):
+    """eig_cap: min_eig = min(smallest eigenvalue, cap) (a row above the cap known from a
+    Cholesky factorisation of A - cap I, no eigenvalue), the operators the same to the bit, the
+    twin alike; a cap not above eig_floor leaves every eigenvalue exact."""
+    h = 0.12 if dim == 2 else 0.3
+    x = _with_degenerate_rows(_cloud(dim), h)
+    ptr, idx = compiled.neighbours(x, len(x), h)
+    exact = compiled.wls_quality(x, ptr, idx, len(x), h, 6.0)
+    cap = float(np.median(exact))  # half the rows above it, half below
+    capped = compiled.wls_quality(x, ptr, idx, len(x), h, 6.0, eig_cap=cap)
+    assert (exact > cap).sum() > len(x) // 3 and (exact < cap).sum() > len(x) // 3
+    np.testing.assert_array_equal(capped[exact < cap], exact[exact < cap])
+    assert np.all(capped[exact > cap] == cap)
+    np.testing.assert_allclose(capped, reference.wls_quality(x, ptr, idx, len(x), h, 6.0,
+                                                             eig_cap=cap), rtol=1e-8, atol=1e-13)
+    for all_second in (False, True):
+        data, eig = compiled.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7, all_second)
+        c_data, c_eig = compiled.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7, all_second,
+                                                 eig_cap=cap)
+        assert all(np.array_equal(a, b) for a, b in zip(data, c_data))
+        np.testing.assert_array_equal(c_eig, capped)
+        r_eig = reference.wls_derivatives(x, ptr, idx, len(x), h, 6.0, 1e-7, all_second,
+                                          eig_cap=cap)[1]
+        np.testing.assert_allclose(c_eig, r_eig, rtol=1e-8, atol=1e-13)
+    _, low = compiled.wls_derivatives(x, ptr, idx, len(x), h, 6.0, cap, eig_cap=cap)
+    np.testing.assert_array_equal(low, exact)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
 def test_compiled_derivative_stencils_match_reference(dim):
     """Also where the moment matrix is singular or nearly so (those rows get no operators)."""
     h = 0.12 if dim == 2 else 0.3

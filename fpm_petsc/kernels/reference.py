@@ -69,9 +69,10 @@ def derivative_weights(dim, h, all_second):
 
 
 def wls_derivatives(points, ptr, idx, n_rows, h, alpha, eig_floor, all_second=False,
-                    weights=None):
+                    weights=None, eig_cap=np.inf):
     """(data, min_eig): operator o's coefficient of neighbour entry k of row i at
-    data[o][k + i], the row's diagonal (minus their sum) at data[o][ptr[i + 1] + i]. (`weights`,
+    data[o][k + i], the row's diagonal (minus their sum) at data[o][ptr[i + 1] + i]; min_eig the
+    smallest eigenvalue of the normalised moment matrix, at most eig_cap. (`weights`,
     neighbour_weights' of the lists, is the compiled kernel's shortcut: the twin computes the
     same.)"""
     points = np.asarray(points, dtype=np.float64)
@@ -89,12 +90,12 @@ def wls_derivatives(points, ptr, idx, n_rows, h, alpha, eig_floor, all_second=Fa
             coef = w[:, None] * (m @ inv @ ops.T)  # (neighbours, n_ops)
             data[:, ptr[i] + i:ptr[i + 1] + i] = coef.T
             data[:, ptr[i + 1] + i] = -coef.sum(axis=0)
-    return list(data), min_eig
+    return list(data), np.minimum(min_eig, eig_cap)
 
 
-def wls_quality(points, ptr, idx, n_rows, h, alpha, weights=None):
+def wls_quality(points, ptr, idx, n_rows, h, alpha, weights=None, eig_cap=np.inf):
     """The min_eig of wls_derivatives alone."""
-    return wls_derivatives(points, ptr, idx, n_rows, h, alpha, np.inf)[1]
+    return wls_derivatives(points, ptr, idx, n_rows, h, alpha, np.inf, eig_cap=eig_cap)[1]
 
 
 def count_marked(ptr, idx, n_rows, marked):
