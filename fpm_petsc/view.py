@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-from . import surface, wls
+from . import wls
 from .geometry import FLUID
 from .kernels import get as kernels
 from .kernels.taylor import weight
@@ -190,18 +190,21 @@ class LocalView:
         """The Delaunay triangles of the local particles whose circumradius exceeds LARGE radius
         (so every one whose circumradius, of the points moved or not, exceeds radius), without
         triangulating every particle: a corner of such a triangle is on the rim of an empty
-        disc (its circumdisc), so only the particles on the rim of an empty disc of RIM radius
-        are triangulated (surface.detect, every particle blocking), and of their triangles those
-        with no particle inside the circumcircle are the triangles of all the particles.
+        disc (its circumdisc), that is, its Voronoi cell reaches farther than that from it, so
+        only the particles whose cell reaches farther than RIM radius are triangulated (the
+        kernels' delaunay_stars on the neighbours within 2 RIM radius: a cell from some of the
+        neighbours holds the true one, so no such particle is missed), and of their triangles
+        those with no particle inside the circumcircle are the triangles of all the particles.
         Particle management's holes are such triangles (at 99,150 particles, 0.9 s a pass for
         every triangle)."""
         moved = self._moved()
         n = len(moved)
         if n < 3:
             return np.zeros((0, 3), dtype=np.int64)
-        every = np.ones(n, dtype=bool)
-        rim = np.flatnonzero(surface.detect(moved, np.arange(n), every, ~every,
-                                            np.zeros_like(moved), RIM * radius))
+        rim_radius = RIM * radius
+        ptr, idx = kernels().neighbours(moved, n, 2.0 * rim_radius)
+        reach, _ = kernels().delaunay_stars(moved, ptr, idx, n, 0, rim_radius, rim_radius)
+        rim = np.flatnonzero(reach)
         return _empty_circles(moved, rim[_delaunay(moved[rim])], LARGE * radius)
 
     def _moved(self):
