@@ -44,6 +44,14 @@ cdef extern from "fpm_kernels.h":
     int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                        const double *coef, const int64_t *local_to_global, int64_t row_offset,
                        int32_t *out_ptr, int32_t *out_cols, double *out_vals) nogil
+    int fpm_global_csr_split(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
+                             const double *coef, const int64_t *local_to_global,
+                             int64_t row_offset, int64_t lo, int64_t hi, int32_t *dptr,
+                             int32_t *dcols, double *dvals, int32_t *optr, int32_t *ocols,
+                             double *ovals) nogil
+    int64_t fpm_count_owned_columns(int64_t nnz, const int32_t *idx,
+                                    const int64_t *local_to_global, int64_t lo,
+                                    int64_t hi) nogil
     int fpm_nearest_segment(int64_t n, const double *x, int64_t n_seg, const double *a,
                             const double *b, double *side, double *distance,
                             double *normal) nogil
@@ -352,11 +360,13 @@ def sor_sweep(indptr, indices, coef, rhs, double omega, p, bint checked=True):
     return changed
 
 
-def global_csr(indptr, indices, coef, local_to_global, row_offset):
+def global_csr(indptr, indices, coef, local_to_global, row_offset, owned=None):
     """(indptr, columns, values) of I - C in global numbering with int32 indices (PETSc's CSR):
     the rows of the CSR matrix C (indptr, indices, coef) with local columns, local_to_global
     the global index of each local column, row_offset the global index of the first row; each
-    row's entries -C and its diagonal 1 (not among them), in increasing columns."""
+    row's entries -C and its diagonal 1 (not among them), in increasing columns. With `owned`
+    = (lo, hi), the rank's own columns: ((indptr, columns - lo, values) of those,
+    (indptr, columns, values) of the others), PETSc's split CSR of a distributed matrix."""
     ptr, idx = _csr(indptr, indices, len(indptr) - 1, len(local_to_global))
     cdef int64_t n = ptr.shape[0] - 1
     values_in = np.ascontiguousarray(coef, dtype=np.float64)
@@ -366,22 +376,50 @@ def global_csr(indptr, indices, coef, local_to_global, row_offset):
     if l2g.shape[0] and (l2g.min() < 0 or l2g.max() >= 2 ** 31 - 1 or
                          row_offset + n >= 2 ** 31 - 1):
         raise ValueError("global_csr: global indices beyond 32 bits")
-    out_ptr = np.zeros(n + 1, dtype=np.int32)
-    out_cols = np.empty(idx.shape[0] + n, dtype=np.int32)
-    out_vals = np.empty(idx.shape[0] + n, dtype=np.float64)
-    if n == 0:
-        return out_ptr, out_cols, out_vals
     cdef int64_t[::1] p = ptr
     cdef int32_t[::1] j = idx if idx.shape[0] else np.zeros(1, np.int32)
     cdef double[::1] c = values_in if idx.shape[0] else np.zeros(1)
     cdef int64_t[::1] g = l2g if l2g.shape[0] else np.zeros(1, np.int64)
+    cdef int64_t offset = row_offset, nnz = idx.shape[0]
+    if owned is not None:
+        return _global_csr_split(n, p, j, c, g, offset, nnz, owned)
+    out_ptr = np.zeros(n + 1, dtype=np.int32)
+    out_cols = np.empty(nnz + n, dtype=np.int32)
+    out_vals = np.empty(nnz + n, dtype=np.float64)
+    if n == 0:
+        return out_ptr, out_cols, out_vals
     cdef int32_t[::1] op = out_ptr
     cdef int32_t[::1] oc = out_cols
     cdef double[::1] ov = out_vals
-    cdef int64_t offset = row_offset
     with nogil:
         fpm_global_csr(n, &p[0], &j[0], &c[0], &g[0], offset, &op[0], &oc[0], &ov[0])
     return out_ptr, out_cols, out_vals
+
+
+cdef _global_csr_split(int64_t n, int64_t[::1] p, int32_t[::1] j, double[::1] c, int64_t[::1] g,
+                       int64_t offset, int64_t nnz, owned):
+    cdef int64_t lo = owned[0], hi = owned[1], nd = n
+    if nnz:
+        with nogil:
+            nd += fpm_count_owned_columns(nnz, &j[0], &g[0], lo, hi)
+    dptr, optr = np.zeros(n + 1, dtype=np.int32), np.zeros(n + 1, dtype=np.int32)
+    dcols, dvals = np.empty(nd, dtype=np.int32), np.empty(nd, dtype=np.float64)
+    ocols = np.empty(nnz + n - nd, dtype=np.int32)
+    ovals = np.empty(nnz + n - nd, dtype=np.float64)
+    if n == 0:
+        return (dptr, dcols, dvals), (optr, ocols, ovals)
+    cdef int32_t[::1] dp = dptr
+    cdef int32_t[::1] op = optr
+    cdef int32_t[::1] dc = dcols
+    cdef double[::1] dv = dvals
+    cdef int32_t[::1] oc = ocols if ocols.shape[0] else np.zeros(1, np.int32)
+    cdef double[::1] ov = ovals if ovals.shape[0] else np.zeros(1)
+    cdef int err
+    with nogil:
+        err = fpm_global_csr_split(n, &p[0], &j[0], &c[0], &g[0], offset, lo, hi, &dp[0],
+                                   &dc[0], &dv[0], &op[0], &oc[0], &ov[0])
+    _check(err)
+    return (dptr, dcols, dvals), (optr, ocols, ovals)
 
 
 def nearest_segment(points, starts, ends):

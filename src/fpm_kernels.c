@@ -780,28 +780,79 @@ double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const fpm_index *idx, c
 
 /* ------------------------------------------------- the pressure matrix's rows */
 
+/* Row i of I - C in global columns, in increasing order, into cols / vals: its entries -C and
+ * its diagonal 1 (insertion by column); returns its length. */
+static int64_t global_row(int64_t i, const int64_t *ptr, const fpm_index *idx, const double *coef,
+                          const int64_t *local_to_global, int64_t row_offset, int32_t *cols,
+                          double *vals) {
+    int64_t end = 0;
+    cols[end] = (int32_t)(row_offset + i);
+    vals[end++] = 1.0;
+    for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k, ++end) {
+        const int32_t col = (int32_t)local_to_global[idx[k]];
+        int64_t at = end;
+        while (at > 0 && cols[at - 1] > col) {
+            cols[at] = cols[at - 1];
+            vals[at] = vals[at - 1];
+            --at;
+        }
+        cols[at] = col;
+        vals[at] = -coef[k];
+    }
+    return end;
+}
+
 int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const fpm_index *idx, const double *coef,
                    const int64_t *local_to_global, int64_t row_offset, int32_t *out_ptr,
                    int32_t *out_cols, double *out_vals) {
     out_ptr[0] = 0;
     for (int64_t i = 0; i < n_rows; ++i) {
         const int64_t first = ptr[i] + i; /* each earlier row has one more entry: its diagonal */
-        int64_t end = first;
-        out_cols[end] = (int32_t)(row_offset + i);
-        out_vals[end++] = 1.0;
-        for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k, ++end) { /* insertion by column */
-            const int32_t col = (int32_t)local_to_global[idx[k]];
-            int64_t at = end;
-            while (at > first && out_cols[at - 1] > col) {
-                out_cols[at] = out_cols[at - 1];
-                out_vals[at] = out_vals[at - 1];
-                --at;
-            }
-            out_cols[at] = col;
-            out_vals[at] = -coef[k];
-        }
-        out_ptr[i + 1] = (int32_t)end;
+        out_ptr[i + 1] = (int32_t)(first + global_row(i, ptr, idx, coef, local_to_global,
+                                                      row_offset, out_cols + first,
+                                                      out_vals + first));
     }
+    return FPM_OK;
+}
+
+int64_t fpm_count_owned_columns(int64_t nnz, const fpm_index *idx, const int64_t *local_to_global,
+                                int64_t lo, int64_t hi) {
+    int64_t count = 0;
+    for (int64_t k = 0; k < nnz; ++k) {
+        const int64_t col = local_to_global[idx[k]];
+        count += col >= lo && col < hi;
+    }
+    return count;
+}
+
+int fpm_global_csr_split(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
+                         const double *coef, const int64_t *local_to_global, int64_t row_offset,
+                         int64_t lo, int64_t hi, int32_t *dptr, int32_t *dcols, double *dvals,
+                         int32_t *optr, int32_t *ocols, double *ovals) {
+    int64_t longest = 0;
+    for (int64_t i = 0; i < n_rows; ++i)
+        if (ptr[i + 1] - ptr[i] > longest) longest = ptr[i + 1] - ptr[i];
+    int32_t *cols = malloc((size_t)(longest + 1) * sizeof(int32_t));
+    double *vals = malloc((size_t)(longest + 1) * sizeof(double));
+    if (!cols || !vals) { free(cols); free(vals); return FPM_ERR_NOMEM; }
+    int32_t nd = 0, no = 0;
+    dptr[0] = optr[0] = 0;
+    for (int64_t i = 0; i < n_rows; ++i) {
+        const int64_t n = global_row(i, ptr, idx, coef, local_to_global, row_offset, cols, vals);
+        for (int64_t k = 0; k < n; ++k) {
+            if (cols[k] >= lo && cols[k] < hi) {
+                dcols[nd] = (int32_t)(cols[k] - lo);
+                dvals[nd++] = vals[k];
+            } else {
+                ocols[no] = cols[k];
+                ovals[no++] = vals[k];
+            }
+        }
+        dptr[i + 1] = nd;
+        optr[i + 1] = no;
+    }
+    free(cols);
+    free(vals);
     return FPM_OK;
 }
 

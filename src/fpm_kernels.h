@@ -108,6 +108,18 @@ int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const fpm_index *idx, con
                    const int64_t *local_to_global, int64_t row_offset, int32_t *out_ptr,
                    int32_t *out_cols, double *out_vals);
 
+/* fpm_global_csr's rows split at the owned columns [lo, hi): the diagonal part (dptr, dcols local
+ * to lo, dvals) and the off-diagonal part (optr, ocols global, ovals), each row's columns in
+ * increasing order (PETSc's MatCreateMPIAIJWithSplitArrays takes them without a copy); the
+ * diagonal part holds n_rows + fpm_count_owned_columns(nnz, idx, local_to_global, lo, hi)
+ * entries. */
+int fpm_global_csr_split(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
+                         const double *coef, const int64_t *local_to_global, int64_t row_offset,
+                         int64_t lo, int64_t hi, int32_t *dptr, int32_t *dcols, double *dvals,
+                         int32_t *optr, int32_t *ocols, double *ovals);
+int64_t fpm_count_owned_columns(int64_t nnz, const fpm_index *idx, const int64_t *local_to_global,
+                                int64_t lo, int64_t hi);
+
 /* The nearest of n_seg segments a[s] -> b[s] (2D) to each of the n points x: distance[i] the
  * smallest distance, and of the nearest segment in the order of the segments (a later one
  * replaces an earlier one only where it is closer by more than 1e-12) side[i] = (x_i - foot) .

@@ -364,6 +364,36 @@ def test_compiled_global_csr_matches_reference():
     assert all(np.all(np.diff(c[1][c[0][i]:c[0][i + 1]]) > 0) for i in range(450))  # sorted
 
 
+def test_global_csr_split_at_the_owned_columns_keeps_every_entry_in_order():
+    """The rows split at the owned columns [1000, 1450): the diagonal part's columns local to
+    1000, the rest global, each in increasing order; together the whole matrix."""
+    import scipy.sparse as sp
+
+    x = _cloud(2)
+    ptr, idx = compiled.neighbours(x, 450, 0.12)
+    coef = np.random.default_rng(8).normal(size=len(idx))
+    ghosts = np.random.default_rng(9).permutation(2000)  # some among the owned: images
+    local_to_global = np.concatenate([1000 + np.arange(450),
+                                      ghosts[(ghosts < 1000) | (ghosts >= 1450)][:140],
+                                      1000 + np.arange(10)])
+    full = compiled.global_csr(ptr, idx, coef, local_to_global, 1000)
+    split = compiled.global_csr(ptr, idx, coef, local_to_global, 1000, owned=(1000, 1450))
+    for got, want in zip(split, reference.global_csr(ptr, idx, coef, local_to_global, 1000,
+                                                     owned=(1000, 1450))):
+        for a, b in zip(got, want):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+    (dp, dc, dv), (op, oc, ov) = split
+    assert dc.min() >= 0 and dc.max() < 450 and not np.any((oc >= 1000) & (oc < 1450))
+    assert len(oc) > 0 and np.all(np.diff(dp) >= 1)  # every row keeps its diagonal
+    whole = sp.csr_matrix((full[2], full[1], full[0]), shape=(450, 2000)).toarray()
+    parts = np.zeros((450, 2000))
+    parts[:, 1000:1450] = sp.csr_matrix((dv, dc, dp), shape=(450, 450)).toarray()
+    parts += sp.csr_matrix((ov, oc, op), shape=(450, 2000)).toarray()
+    assert np.array_equal(parts, whole)
+    for p_, c_ in ((dp, dc), (op, oc)):
+        assert all(np.all(np.diff(c_[p_[i]:p_[i + 1]]) > 0) for i in range(450))
+
+
 def test_linear_fits_reproduce_linear_fields_and_refuse_degenerate_rows():
     """Batched linear fits: exact on a linear field where a row has a fit; a collinear
     neighbourhood and a single neighbour get none (coefficients 0), alone as in the batch."""

@@ -214,9 +214,10 @@ def sor_sweep(indptr, indices, coef, rhs, omega, p, checked=True):
     return changed
 
 
-def global_csr(indptr, indices, coef, local_to_global, row_offset):
+def global_csr(indptr, indices, coef, local_to_global, row_offset, owned=None):
     """(indptr, columns, values) of I - C in global numbering, int32 indices: each row's
-    entries -C and its diagonal 1, in increasing columns."""
+    entries -C and its diagonal 1, in increasing columns; with `owned` = (lo, hi) split into
+    those columns (local to lo) and the others (_split_columns)."""
     indptr = np.asarray(indptr, dtype=np.int64)
     n = len(indptr) - 1
     rows = np.concatenate([np.repeat(np.arange(n), np.diff(indptr)), np.arange(n)])
@@ -224,8 +225,23 @@ def global_csr(indptr, indices, coef, local_to_global, row_offset):
                            row_offset + np.arange(n)])
     vals = np.concatenate([-np.asarray(coef, dtype=np.float64), np.ones(n)])
     order = np.lexsort((cols, rows))
-    return (indptr + np.arange(n + 1)).astype(np.int32), cols[order].astype(np.int32), \
-        vals[order]
+    csr = (indptr + np.arange(n + 1)).astype(np.int32), cols[order].astype(np.int32), vals[order]
+    return csr if owned is None else _split_columns(*csr, *owned)
+
+
+def _split_columns(indptr, columns, values, lo, hi):
+    """((indptr, columns - lo, values), (indptr, columns, values)): the entries of the columns
+    [lo, hi) and the others, each row in its given order."""
+    indptr = np.asarray(indptr, dtype=np.int64)
+    columns, values = np.asarray(columns, dtype=np.int64), np.asarray(values, dtype=np.float64)
+    rows = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+    own = (columns >= lo) & (columns < hi)
+    parts = []
+    for mask, shift in ((own, lo), (~own, 0)):
+        counts = np.bincount(rows[mask], minlength=len(indptr) - 1)
+        parts.append((np.concatenate([[0], np.cumsum(counts)]).astype(np.int32),
+                      (columns[mask] - shift).astype(np.int32), values[mask]))
+    return tuple(parts)
 
 
 def nearest_segment(points, starts, ends):

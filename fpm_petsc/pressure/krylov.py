@@ -105,9 +105,11 @@ class KrylovSolver:
     def prepare(self, system):
         """Assemble I - C as a distributed matrix and hand it to the KSP, the preconditioner
         set up again where due (collective). The compiled kernel writes PETSc's CSR with sorted
-        columns: on one rank PETSc takes those arrays as they are (MatCreateSeqAIJWithArrays),
-        on several it copies them (measured at 1.6e5 particles, one rank: 0.36 s with the
-        rows' columns unsorted through MatSetValues, 0.01 s now)."""
+        columns, which PETSc takes as they are: on one rank whole (MatCreateSeqAIJWithArrays),
+        on several split at the rank's own columns (MatCreateMPIAIJWithSplitArrays; measured
+        at 1.6e5 particles, one rank: 0.36 s with the rows' columns unsorted through
+        MatSetValues, 0.01 s now; on 2 ranks PETSc's copy of the whole rows took 37 ms a step
+        on each, docs/benchmark.md)."""
         csr = system.global_csr()
         n, n_global = system.n_owned, system.halo.n_global
         if self._matrix is not None and global_any(
@@ -116,8 +118,6 @@ class KrylovSolver:
         matrix = PETSc.Mat().createAIJWithArrays(size=((n, n_global), (n, n_global)), csr=csr,
                                                  comm=self.comm)
         matrix.assemble()
-        if self.comm.size > 1:  # PETSc copied the arrays; petsc4py would keep them alive
-            matrix.setAttr("__csr__", None)
         self._matrices += 1
         for mat in self._pinned:
             mat.destroy()
@@ -127,7 +127,7 @@ class KrylovSolver:
         self.ksp.setOperators(*(self._pinned or (matrix,)))
         if self._matrix is not None:
             self._matrix.destroy()
-        self._matrix = matrix  # on one rank PETSc uses the arrays themselves (petsc4py holds them)
+        self._matrix = matrix  # PETSc uses the arrays themselves (petsc4py holds them)
         self._prepared_for = weakref.ref(system)
 
     def _preconditioning(self, matrix):

@@ -73,11 +73,16 @@ class PoissonSystem:
 
     def global_csr(self, backend="compiled"):
         """(indptr, global column indices, values) of I - C for this rank's rows, each row's
-        diagonal last, int32 indices: the rows of the distributed PETSc matrix."""
+        columns in increasing order, int32 indices: the rows of the distributed PETSc matrix.
+        On several ranks split at this rank's own columns, ((indptr, columns local to the
+        rank's first, values), (indptr, global columns, values)), the form PETSc takes without
+        a copy."""
         c = self.coupling
+        owned = None if self.halo.comm.size == 1 else (self.halo.offset,
+                                                       self.halo.offset + self.n_owned)
         return kernels(backend).global_csr(c.indptr, c.indices, c.data,
-                                           self.halo.local_to_global(),
-                                           self.halo.offset)
+                                           self.halo.local_to_global(), self.halo.offset,
+                                           owned=owned)
 
 
 @dataclass(frozen=True)
