@@ -109,7 +109,7 @@ class KrylovSolver:
         on several split at the rank's own columns (MatCreateMPIAIJWithSplitArrays; measured
         at 1.6e5 particles, one rank: 0.36 s with the rows' columns unsorted through
         MatSetValues, 0.01 s now; on 2 ranks PETSc's copy of the whole rows took 37 ms a step
-        on each, docs/benchmark.md)."""
+        on each, docs/design-notes.md)."""
         csr = system.global_csr()
         n, n_global = system.n_owned, system.halo.n_global
         if self._matrix is not None and global_any(
