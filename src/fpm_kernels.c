@@ -15,6 +15,7 @@ typedef struct {
     int64_t ncell[3];
     int64_t *start; /* start[c] .. start[c+1]: points of cell c in `order` */
     int64_t *order;
+    double *sorted; /* the points' coordinates in `order`, so that a cell's scan is contiguous */
 } CellList;
 
 static int64_t cell_coord(const CellList *g, int a, double x) {
@@ -71,14 +72,22 @@ static int cells_build(CellList *g, int dim, int64_t n, const double *pts, doubl
     for (int64_t i = 0; i < n; ++i) g->order[fill[cellid[i]]++] = i;
     free(fill);
     free(cellid);
+    g->sorted = malloc((size_t)(n > 0 ? n : 1) * (size_t)dim * sizeof(double));
+    if (!g->sorted) { free(g->start); free(g->order); return FPM_ERR_NOMEM; }
+    for (int64_t s = 0; s < n; ++s)
+        for (int a = 0; a < dim; ++a) g->sorted[s * dim + a] = pts[g->order[s] * dim + a];
     return FPM_OK;
 }
 
-static void cells_free(CellList *g) { free(g->start); free(g->order); }
+static void cells_free(CellList *g) { free(g->start); free(g->order); free(g->sorted); }
 
 /* Appends to *idx (capacity *cap, length *len) the points within radius of q, except `self`. */
-static int scan_cells(const CellList *g, const double *pts, const double *q, double radius,
-                      int64_t self, fpm_index **idx, int64_t *len, int64_t *cap) {
+/* Appends to idx the points within radius of q (but `self`), cell by cell and within a cell in
+ * the order of their indices. Branch-free: each candidate is written and kept by its test
+ * (with random positions the branch on the distance was mispredicted: 0.33 against 0.21 us a
+ * row on a jittered lattice, scripts/bench_kernels.py). */
+static int scan_cells(const CellList *g, const double *q, double radius, int64_t self,
+                      fpm_index **idx, int64_t *len, int64_t *cap) {
     int dim = g->dim;
     int64_t c0[3] = {0, 0, 0}, c1[3] = {0, 0, 0};
     /* A small margin, so that a point at exactly `radius` is never missed because its cell
@@ -88,30 +97,43 @@ static int scan_cells(const CellList *g, const double *pts, const double *q, dou
         c0[a] = cell_coord(g, a, q[a] - reach);
         c1[a] = cell_coord(g, a, q[a] + reach);
     }
-    double r2 = radius * radius;
+    const double r2 = radius * radius;
     for (int64_t cz = c0[2]; cz <= c1[2]; ++cz)
-        for (int64_t cy = c0[1]; cy <= c1[1]; ++cy)
-            for (int64_t cx = c0[0]; cx <= c1[0]; ++cx) {
-                int64_t c = cx + g->ncell[0] * (cy + (dim > 1 ? g->ncell[1] : 1) * cz);
-                for (int64_t s = g->start[c]; s < g->start[c + 1]; ++s) {
-                    int64_t j = g->order[s];
-                    if (j == self) continue;
+        for (int64_t cy = c0[1]; cy <= c1[1]; ++cy) {
+            /* the cells cx = c0[0] .. c1[0] of a row are consecutive in `order` */
+            const int64_t row = g->ncell[0] * (cy + (dim > 1 ? g->ncell[1] : 1) * cz);
+            const int64_t first = g->start[row + c0[0]], last = g->start[row + c1[0] + 1];
+            if (*len + (last - first) > *cap) {
+                int64_t ncap = 2 * *cap + (last - first) + 64;
+                fpm_index *grown = realloc(*idx, (size_t)ncap * sizeof(fpm_index));
+                if (!grown) return FPM_ERR_NOMEM;
+                *idx = grown;
+                *cap = ncap;
+            }
+            fpm_index *out = *idx;
+            int64_t n = *len;
+            if (dim == 2) {
+                const double qx = q[0], qy = q[1];
+                for (int64_t s = first; s < last; ++s) {
+                    const double dx = g->sorted[2 * s] - qx, dy = g->sorted[2 * s + 1] - qy;
+                    const int64_t j = g->order[s];
+                    out[n] = (fpm_index)j;
+                    n += !(dx * dx + dy * dy > r2) & (j != self);
+                }
+            } else {
+                for (int64_t s = first; s < last; ++s) {
                     double d2 = 0.0;
                     for (int a = 0; a < dim; ++a) {
-                        double d = pts[j * dim + a] - q[a];
+                        const double d = g->sorted[s * dim + a] - q[a];
                         d2 += d * d;
                     }
-                    if (d2 > r2) continue;
-                    if (*len == *cap) {
-                        int64_t ncap = 2 * *cap + 64;
-                        fpm_index *grown = realloc(*idx, (size_t)ncap * sizeof(fpm_index));
-                        if (!grown) return FPM_ERR_NOMEM;
-                        *idx = grown;
-                        *cap = ncap;
-                    }
-                    (*idx)[(*len)++] = (fpm_index)j;
+                    const int64_t j = g->order[s];
+                    out[n] = (fpm_index)j;
+                    n += !(d2 > r2) & (j != self);
                 }
             }
+            *len = n;
+        }
     return FPM_OK;
 }
 
@@ -128,8 +150,8 @@ static int neighbours_impl(int dim, int64_t n_points, const double *points, int6
     ptr[0] = 0;
     for (int64_t i = 0; i < n_query; ++i) {
         if (n_points > 0) {
-            err = scan_cells(&g, points, query + i * dim, radius, exclude_self ? i : -1, idx,
-                             &len, &cap);
+            err = scan_cells(&g, query + i * dim, radius, exclude_self ? i : -1, idx, &len,
+                             &cap);
             if (err) { free(*idx); *idx = NULL; cells_free(&g); return err; }
         }
         ptr[i + 1] = len;
