@@ -81,11 +81,10 @@ static int cells_build(CellList *g, int dim, int64_t n, const double *pts, doubl
 
 static void cells_free(CellList *g) { free(g->start); free(g->order); free(g->sorted); }
 
-/* Appends to *idx (capacity *cap, length *len) the points within radius of q, except `self`. */
-/* Appends to idx the points within radius of q (but `self`), cell by cell and within a cell in
- * the order of their indices. Branch-free: each candidate is written and kept by its test
- * (with random positions the branch on the distance was mispredicted: 0.33 against 0.21 us a
- * row on a jittered lattice, scripts/bench_kernels.py). */
+/* Appends to *idx (capacity *cap, length *len) the points within radius of q (but `self`),
+ * cell by cell and within a cell in the order of their indices. Branch-free: each candidate is
+ * written and kept by its test (with random positions the branch on the distance was
+ * mispredicted: 0.33 against 0.21 us a row on a jittered lattice, scripts/bench_kernels.py). */
 static int scan_cells(const CellList *g, const double *q, double radius, int64_t self,
                       fpm_index **idx, int64_t *len, int64_t *cap) {
     int dim = g->dim;
@@ -800,6 +799,14 @@ double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const fpm_index *idx, c
     return changed;
 }
 
+/* The most entries of any of the n_rows rows of the CSR pointers ptr. */
+static int64_t longest_row(int64_t n_rows, const int64_t *ptr) {
+    int64_t longest = 0;
+    for (int64_t i = 0; i < n_rows; ++i)
+        if (ptr[i + 1] - ptr[i] > longest) longest = ptr[i + 1] - ptr[i];
+    return longest;
+}
+
 /* ------------------------------------------------- the pressure matrix's rows */
 
 /* Row i of I - C in global columns, in increasing order, into cols / vals: its entries -C and
@@ -851,9 +858,7 @@ int fpm_global_csr_split(int64_t n_rows, const int64_t *ptr, const fpm_index *id
                          const double *coef, const int64_t *local_to_global, int64_t row_offset,
                          int64_t lo, int64_t hi, int32_t *dptr, int32_t *dcols, double *dvals,
                          int32_t *optr, int32_t *ocols, double *ovals) {
-    int64_t longest = 0;
-    for (int64_t i = 0; i < n_rows; ++i)
-        if (ptr[i + 1] - ptr[i] > longest) longest = ptr[i + 1] - ptr[i];
+    const int64_t longest = longest_row(n_rows, ptr);
     int32_t *cols = malloc((size_t)(longest + 1) * sizeof(int32_t));
     double *vals = malloc((size_t)(longest + 1) * sizeof(double));
     if (!cols || !vals) { free(cols); free(vals); return FPM_ERR_NOMEM; }
@@ -1093,10 +1098,8 @@ static int64_t voronoi_cell(int64_t i, int64_t k0, int64_t k1, const double *x,
 int fpm_delaunay_stars(int64_t n_rows, int64_t n_emit, const double *x, const int64_t *ptr,
                        const fpm_index *idx, double emit_radius, double reach_radius,
                        int8_t *reach, int64_t *n_triangles, fpm_index **triangles) {
-    int64_t longest = 0, len = 0, cap = 4 * (n_emit > 0 ? n_emit : 1);
-    for (int64_t i = 0; i < n_rows; ++i)
-        if (ptr[i + 1] - ptr[i] > longest) longest = ptr[i + 1] - ptr[i];
-    const int64_t vcap = longest + 5;
+    int64_t len = 0, cap = 4 * (n_emit > 0 ? n_emit : 1);
+    const int64_t vcap = longest_row(n_rows, ptr) + 5;
     Line *lines = malloc((size_t)vcap * sizeof(Line));
     int64_t *near = malloc((size_t)vcap * 3 * sizeof(int64_t));
     double *v = malloc((size_t)vcap * 5 * sizeof(double));
