@@ -32,7 +32,7 @@ class Neighbours:
 
     @cached_property
     def _rows(self):
-        return np.repeat(np.arange(self.n_rows, dtype=np.int32), self.counts())
+        return kernels().row_of(self.ptr, self.n_rows)
 
     def entries(self, rows):
         """(entries, owner): the positions in idx of the neighbour entries of the owned

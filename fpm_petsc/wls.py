@@ -61,6 +61,14 @@ class DerivativeStencils:
         """Laplacian of the local field f (any trailing shape)."""
         return self.laplacian @ f_local
 
+    def laplacian_diagonal(self):
+        """L_ii of each owned row: in the kernels' layout each row's last entry (scipy's
+        diagonal() searches every row: 10 -> 1 ms at 1e5 particles); a sum of the second
+        derivatives (all_second) is scipy's canonical CSR."""
+        if self.second:
+            return self.laplacian.diagonal()
+        return self.laplacian.data[self.laplacian.indptr[1:] - 1]
+
     def release_laplacian(self):
         """Let the Laplacian's coefficients go (8 bytes an entry; the layout is the gradient's)
         once the step's viscous terms have taken it: the pressure stage, where a step's memory

@@ -33,6 +33,7 @@ cdef extern from "fpm_kernels.h":
     void fpm_marked_range(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                           const uint8_t *marked, const double *values, double *lo,
                           double *hi) nogil
+    void fpm_row_of(int64_t n_rows, const int64_t *ptr, int32_t *rows) nogil
     void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                               int32_t *cols) nogil
     double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
@@ -258,6 +259,21 @@ def marked_range(ptr, idx, Py_ssize_t n_rows, marked, values):
     with nogil:
         fpm_marked_range(n_rows, &p[0], &j[0], &m[0], &v[0], &a[0], &b[0])
     return lo, hi
+
+
+def row_of(ptr, Py_ssize_t n_rows):
+    """int32: the row of every entry of the CSR lists with row offsets ptr."""
+    ptr = np.ascontiguousarray(ptr, dtype=np.int64)
+    if ptr.shape[0] != n_rows + 1 or (n_rows and (ptr[0] != 0 or np.any(np.diff(ptr) < 0))):
+        raise ValueError("row offsets must start at 0 and not decrease, one more than the rows")
+    rows = np.empty(ptr[n_rows] if n_rows else 0, dtype=np.int32)
+    if rows.shape[0] == 0:
+        return rows
+    cdef int64_t[::1] p = ptr
+    cdef int32_t[::1] r = rows
+    with nogil:
+        fpm_row_of(n_rows, &p[0], &r[0])
+    return rows
 
 
 def operator_pattern(ptr, idx, Py_ssize_t n_rows):

@@ -609,6 +609,11 @@ void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *i
     }
 }
 
+void fpm_row_of(int64_t n_rows, const int64_t *ptr, int32_t *rows) {
+    for (int64_t i = 0; i < n_rows; ++i)
+        for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) rows[k] = (int32_t)i;
+}
+
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                     const fpm_index *idx, const double *weights, double h, double alpha,
                     const double *normal, const int8_t *row_kind, double *coef, double *c_lap,

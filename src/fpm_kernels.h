@@ -79,6 +79,10 @@ void fpm_marked_range(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
 void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
                           int32_t *cols);
 
+/* The row of every entry of the CSR lists ptr (n_rows + 1 offsets): rows[k] = i for k in
+ * ptr[i]..ptr[i + 1]. NumPy's repeat took 9.6 ms at 1e5 rows of 28 entries. */
+void fpm_row_of(int64_t n_rows, const int64_t *ptr, int32_t *rows);
+
 /* WLS Poisson rows (Tiwari & Kuhnert, section 4.1): unknowns [p, first and second derivatives]
  * (scaled by h), rows: the neighbours' Taylor rows (weights w_j), the Laplacian row
  * p_xx + p_yy = h^2 f (weight 1) and, where row_kind == 1, the Neumann row n . grad p = h g

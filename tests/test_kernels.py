@@ -109,6 +109,19 @@ def test_compiled_operator_pattern_matches_reference():
                           reference.operator_pattern(ptr, idx, 500))
 
 
+def test_compiled_row_of_matches_reference_with_empty_rows():
+    ptr = np.array([0, 3, 3, 3, 7, 8, 8])  # rows 1, 2 and 5 empty
+    rows = compiled.row_of(ptr, 6)
+    assert rows.dtype == np.int32
+    assert rows.tolist() == [0, 0, 0, 3, 3, 3, 3, 4]
+    assert np.array_equal(rows, reference.row_of(ptr, 6))
+    x = _cloud(2)
+    ptr, _ = compiled.neighbours(x, 500, 0.1)
+    assert np.array_equal(compiled.row_of(ptr, 500), reference.row_of(ptr, 500))
+    with pytest.raises(ValueError):
+        compiled.row_of(np.array([0, 3, 2]), 2)
+
+
 def test_compiled_count_marked_matches_reference():
     x = _cloud(2)
     ptr, idx = compiled.neighbours(x, 500, 0.1)

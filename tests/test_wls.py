@@ -54,6 +54,8 @@ def test_operators_reproduce_quadratics(comm, layout):
     }
     for name, error in errors.items():
         assert global_max(comm, error, empty=0.0) < 1e-10, name
+    for stencils in (ops, full):  # the kernels' layout's last entries, or scipy's own
+        assert np.array_equal(stencils.laplacian_diagonal(), stencils.laplacian.diagonal())
 
 
 @pytest.mark.parametrize("backend", ["compiled", "numpy"])

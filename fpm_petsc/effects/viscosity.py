@@ -72,7 +72,7 @@ class Viscosity(Part):
         if self.solver:
             return  # no limit to compute
         fluid = view.active & (state["kind"] == FLUID)
-        self.laplacian_diagonal = global_max(self.comm, np.abs(ops.laplacian.diagonal()[fluid]),
+        self.laplacian_diagonal = global_max(self.comm, np.abs(ops.laplacian_diagonal()[fluid]),
                                              empty=0.0)
 
     def time_step_limits(self, state):

@@ -117,6 +117,11 @@ def marked_range(ptr, idx, n_rows, marked, values):
     return lo, hi
 
 
+def row_of(ptr, n_rows):
+    """int32: the row of every entry of the CSR lists with row offsets ptr."""
+    return np.repeat(np.arange(n_rows, dtype=np.int32), np.diff(ptr))
+
+
 def operator_pattern(ptr, idx, n_rows):
     """int32 column indices of the derivative operators' CSR layout: each row's neighbours,
     then the row itself."""
