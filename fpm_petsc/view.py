@@ -86,13 +86,17 @@ class LocalView:
         """The owned particles of the mask `inactive` leave the step: out of every neighbour
         list, not active (collective: exchanges the mask)."""
         self.active = ~inactive
-        self.leave_out(~self.extend(self.active)[self.neighbours.idx])
+        active_l = self.extend(self.active)
+        if not active_l.all():
+            self._replace(self.neighbours.among(active_l))
 
     def leave_out(self, pairs):
         """Remove the neighbour entries marked in `pairs` (a mask over the lists' idx)."""
-        if not pairs.any():  # most steps: the lists and what derives from them stand
-            return
-        self.neighbours = self.neighbours.subset(~pairs)
+        if pairs.any():  # most steps: the lists and what derives from them stand
+            self._replace(self.neighbours.subset(~pairs))
+
+    def _replace(self, neighbours):
+        self.neighbours = neighbours
         for of_the_old_lists in ("fluid_weights", "fluid_fit"):
             self._derived.pop(of_the_old_lists, None)
 
@@ -129,7 +133,7 @@ class LocalView:
         the others left empty)."""
         nbrs = self.neighbours
         if rows is None:
-            return nbrs.subset(self.fluid_l[nbrs.idx])
+            return nbrs.among(self.fluid_l)
         return nbrs.subset(nbrs.entries_to(rows, self.fluid_l))
 
     def fluid_fit(self, h, alpha, stencil_quality, weak):

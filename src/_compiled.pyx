@@ -34,6 +34,9 @@ cdef extern from "fpm_kernels.h":
                           const uint8_t *marked, const double *values, double *lo,
                           double *hi) nogil
     void fpm_row_of(int64_t n_rows, const int64_t *ptr, int32_t *rows) nogil
+    int64_t fpm_keep_entries(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
+                             const uint8_t *keep, int by_column, int64_t *out_ptr,
+                             int32_t *out_idx) nogil
     void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                               int32_t *cols) nogil
     double fpm_sor_sweep(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
@@ -259,6 +262,28 @@ def marked_range(ptr, idx, Py_ssize_t n_rows, marked, values):
     with nogil:
         fpm_marked_range(n_rows, &p[0], &j[0], &m[0], &v[0], &a[0], &b[0])
     return lo, hi
+
+
+def keep_entries(ptr, idx, Py_ssize_t n_rows, keep, bint by_column=False):
+    """(ptr, idx) of the lists with only the entries of the mask `keep` (one per entry), or
+    with `by_column` those whose neighbour is marked in it (one per local particle)."""
+    mask = np.ascontiguousarray(keep, dtype=bool).view(np.uint8)
+    ptr, idx = _csr(ptr, idx, n_rows, mask.shape[0] if by_column else 2 ** 31 - 1)
+    if not by_column and mask.shape[0] != idx.shape[0]:
+        raise ValueError("keep must be one flag per neighbour entry")
+    out_ptr = np.zeros(n_rows + 1, dtype=np.int64)
+    out_idx = np.empty(idx.shape[0], dtype=np.int32)
+    if idx.shape[0] == 0:
+        return out_ptr, out_idx
+    cdef int64_t[::1] p = ptr
+    cdef int32_t[::1] j = idx
+    cdef uint8_t[::1] m = mask
+    cdef int64_t[::1] op = out_ptr
+    cdef int32_t[::1] oj = out_idx
+    cdef int64_t n
+    with nogil:
+        n = fpm_keep_entries(n_rows, &p[0], &j[0], &m[0], by_column, &op[0], &oj[0])
+    return out_ptr, out_idx[:n].copy()
 
 
 def row_of(ptr, Py_ssize_t n_rows):

@@ -609,6 +609,21 @@ void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *i
     }
 }
 
+int64_t fpm_keep_entries(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
+                         const uint8_t *keep, int by_column, int64_t *out_ptr,
+                         fpm_index *out_idx) {
+    int64_t n = 0;
+    out_ptr[0] = 0;
+    for (int64_t i = 0; i < n_rows; ++i) {
+        for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) {
+            out_idx[n] = idx[k];
+            n += (by_column ? keep[idx[k]] : keep[k]) != 0;
+        }
+        out_ptr[i + 1] = n;
+    }
+    return n;
+}
+
 void fpm_row_of(int64_t n_rows, const int64_t *ptr, int32_t *rows) {
     for (int64_t i = 0; i < n_rows; ++i)
         for (int64_t k = ptr[i]; k < ptr[i + 1]; ++k) rows[k] = (int32_t)i;

@@ -79,6 +79,14 @@ void fpm_marked_range(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
 void fpm_operator_pattern(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
                           int32_t *cols);
 
+/* The lists with only the entries k where keep[k] (one 0/1 byte an entry), or with by_column
+ * where keep[idx[k]] (one a local particle): out_ptr (n_rows + 1) and out_idx (room for every
+ * entry: each is written, then kept or overwritten); returns how many are kept. One pass for
+ * NumPy's gather, compress and bincount. */
+int64_t fpm_keep_entries(int64_t n_rows, const int64_t *ptr, const fpm_index *idx,
+                         const uint8_t *keep, int by_column, int64_t *out_ptr,
+                         fpm_index *out_idx);
+
 /* The row of every entry of the CSR lists ptr (n_rows + 1 offsets): rows[k] = i for k in
  * ptr[i]..ptr[i + 1]. NumPy's repeat took 9.6 ms at 1e5 rows of 28 entries. */
 void fpm_row_of(int64_t n_rows, const int64_t *ptr, int32_t *rows);

@@ -122,6 +122,23 @@ def test_compiled_row_of_matches_reference_with_empty_rows():
         compiled.row_of(np.array([0, 3, 2]), 2)
 
 
+def test_compiled_keep_entries_matches_reference():
+    x = _cloud(2)
+    ptr, idx = compiled.neighbours(x, 500, 0.1)
+    keep = np.random.default_rng(3).random(len(idx)) < 0.7
+    keep[ptr[4]:ptr[5]] = False  # a row left empty
+    c_ptr, c_idx = compiled.keep_entries(ptr, idx, 500, keep)
+    r_ptr, r_idx = reference.keep_entries(ptr, idx, 500, keep)
+    assert np.array_equal(c_ptr, r_ptr) and np.array_equal(c_idx, r_idx)
+    assert c_ptr[5] == c_ptr[4] and c_ptr[-1] == keep.sum() and c_idx.dtype == np.int32
+    marked = np.random.default_rng(4).random(len(x)) < 0.6  # by the neighbour's own flag
+    by_column = compiled.keep_entries(ptr, idx, 500, marked, by_column=True)
+    for a, b in zip(by_column, compiled.keep_entries(ptr, idx, 500, marked[idx])):
+        assert np.array_equal(a, b)
+    for a, b in zip(by_column, reference.keep_entries(ptr, idx, 500, marked, by_column=True)):
+        assert np.array_equal(a, b)
+
+
 def test_compiled_count_marked_matches_reference():
     x = _cloud(2)
     ptr, idx = compiled.neighbours(x, 500, 0.1)

@@ -117,6 +117,16 @@ def marked_range(ptr, idx, n_rows, marked, values):
     return lo, hi
 
 
+def keep_entries(ptr, idx, n_rows, keep, by_column=False):
+    """(ptr, idx) of the lists with only the entries of the mask `keep` (one per entry), or
+    with `by_column` those whose neighbour is marked in it (one per local particle)."""
+    keep = np.asarray(keep, dtype=bool)
+    keep = keep[np.asarray(idx)] if by_column else keep
+    rows = np.repeat(np.arange(n_rows), np.diff(ptr))[keep]
+    return (np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n_rows))]).astype(np.int64),
+            np.asarray(idx)[keep].astype(np.int32))
+
+
 def row_of(ptr, n_rows):
     """int32: the row of every entry of the CSR lists with row offsets ptr."""
     return np.repeat(np.arange(n_rows, dtype=np.int32), np.diff(ptr))
