@@ -111,3 +111,19 @@ def test_previous_rows_finds_every_id_where_it_was(comm):
     rows = previous_rows(comm, held_then[comm.rank], offset, mine)
     expected = np.array([row_of.get(int(i), -1) for i in mine], dtype=np.int64)
     assert comm.allreduce(bool(np.array_equal(rows, expected)), op=MPI.LAND)
+
+
+def test_migrated_particles_come_by_source_rank_then_in_their_order_there(comm):
+    rng = np.random.default_rng(comm.rank)
+    n = 200 + 37 * comm.rank
+    ids = comm.rank * 10_000 + np.arange(n)  # increasing with the source rank and the order
+    destination = rng.integers(0, comm.size, n)
+    arrays = {"ids": ids, "x": np.column_stack([ids, -ids]).astype(float),
+              "flag": ids % 3 == 0}
+    out = migrate(comm, destination, arrays)
+    assert np.all(np.diff(out["ids"]) > 0)
+    assert np.array_equal(out["x"], np.column_stack([out["ids"], -out["ids"]]))
+    assert out["flag"].dtype == bool and np.array_equal(out["flag"], out["ids"] % 3 == 0)
+    kept = ids[destination == comm.rank]
+    assert np.array_equal(np.intersect1d(out["ids"], ids), kept)
+    assert global_sum(comm, len(out["ids"])) == global_sum(comm, n)
