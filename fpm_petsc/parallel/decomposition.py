@@ -208,8 +208,7 @@ def migrate(comm, destination, arrays):
     received = np.empty((n_recv, row_bytes), dtype=np.uint8)
     send = (send_counts * row_bytes, _displacements(send_counts) * row_bytes)
     recv = (recv_counts * row_bytes, _displacements(recv_counts) * row_bytes)
-    if comm.size > 1:
-        comm.Alltoallv([packed.reshape(-1), send, MPI.BYTE], [received.reshape(-1), recv, MPI.BYTE])
+    comm.Alltoallv([packed.reshape(-1), send, MPI.BYTE], [received.reshape(-1), recv, MPI.BYTE])
     before = int(recv_counts[:comm.rank].sum())  # rows from the lower ranks come first
     out, start = {}, 0
     for (name, dtype, shape, width), values in zip(layout, arrays.values()):
