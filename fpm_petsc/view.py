@@ -110,9 +110,9 @@ class LocalView:
         computed once per view."""
         def weights():
             nbrs = self.neighbours
-            rows = nbrs.rows()
-            of_boundary = ~self.fluid_l[rows]
-            rows, idx = rows[of_boundary], nbrs.idx[of_boundary]
+            boundary = np.flatnonzero(~self.fluid_l[:self.n_owned])  # their own entries only
+            entries, owner = nbrs.entries(boundary)
+            rows, idx = boundary[owner], nbrs.idx[entries]
             d = self.x[idx] - self.x[rows]
             w = weight((d * d).sum(axis=1) / h ** 2, alpha) * self.fluid_l[idx]
             return rows, idx, w, np.bincount(rows, weights=w, minlength=nbrs.n_rows)
