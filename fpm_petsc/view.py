@@ -4,7 +4,7 @@ ghost) arrays and the neighbour lists, with what several parts of the step deriv
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import Delaunay, QhullError, cKDTree
+from scipy.spatial import Delaunay, QhullError
 
 from . import wls
 from .geometry import FLUID
@@ -185,7 +185,8 @@ class LocalView:
             small = np.sort(small.astype(np.int64), axis=1)
             small = small[circumcircles(moved[small])[1] <= radius]
             rim = np.flatnonzero(reach)
-            large = _empty_circles(moved, np.sort(rim[_delaunay(moved[rim])], axis=1), radius)
+            large = _empty_circles(moved, np.sort(rim[_delaunay(moved[rim])], axis=1), radius,
+                                   rim, (1.0 - SLACK) * radius)
             return np.concatenate([small, large[(large < n_owned).any(axis=1)]])
 
         return self.derived("triangles", triangulated)
@@ -209,23 +210,31 @@ class LocalView:
         ptr, idx = kernels().neighbours(moved, n, 2.0 * rim_radius)
         reach, _ = kernels().delaunay_stars(moved, ptr, idx, n, 0, rim_radius, rim_radius)
         rim = np.flatnonzero(reach)
-        return _empty_circles(moved, rim[_delaunay(moved[rim])], LARGE * radius)
+        return _empty_circles(moved, rim[_delaunay(moved[rim])], LARGE * radius, rim, rim_radius)
 
     def _moved(self):
         return self.x + id_jitter(self.ids, self.neighbours.radius)
 
 
-def _empty_circles(points, triangles, radius):
-    """The triangles (corner indices into points) whose circumradius exceeds `radius` and whose
-    circumcircle holds none of the points: of a triangulation of some of the points, those that
-    are Delaunay triangles of all of them."""
+def _empty_circles(points, triangles, radius, rim, reach):
+    """Of the Delaunay triangles (corner indices into points) of the points `rim`, those whose
+    Voronoi cells reach farther than `reach` (below `radius`; the others' cells lie within
+    `reach` of them), the triangles whose circumradius exceeds `radius` and whose circumcircle
+    holds none of the points: Delaunay triangles of all of them. Such a circle holds no rim
+    point, so it holds a point iff the point nearest its centre is one of the others, whose cell
+    holds the centre and lies within `reach`: iff one of the others lies within `reach` of the
+    centre. A fixed-radius search of the others (kernels' neighbours_of) in place of the
+    nearest point among all of them (a KD-tree of every point: 48-73 ms a call at 1e5
+    particles; design-notes.md)."""
     centre, circumradius = circumcircles(points[triangles])
     large = circumradius > radius
-    triangles, centre, circumradius = triangles[large], centre[large], circumradius[large]
+    triangles, centre = triangles[large], centre[large]
     if not len(triangles):
         return triangles
-    nearest, _ = cKDTree(points).query(centre)
-    return triangles[nearest >= circumradius * (1.0 - 1e-10)]
+    others = np.ones(len(points), dtype=bool)
+    others[rim] = False
+    ptr, _ = kernels().neighbours_of(points[others], centre, reach)
+    return triangles[np.diff(ptr) == 0]
 
 
 def _delaunay(points):
