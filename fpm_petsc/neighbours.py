@@ -37,11 +37,7 @@ class Neighbours:
     def entries(self, rows):
         """(entries, owner): the positions in idx of the neighbour entries of the owned
         particles `rows` (indices), row after row, and the position in `rows` of each."""
-        rows = np.asarray(rows, dtype=np.int64)
-        counts = self.ptr[rows + 1] - self.ptr[rows]
-        owner = np.repeat(np.arange(len(rows)), counts)
-        starts = np.cumsum(counts) - counts
-        return self.ptr[rows][owner] + np.arange(counts.sum()) - starts[owner], owner
+        return row_entries(self.ptr, rows)
 
     def entries_to(self, rows, marked):
         """The positions in idx, in order, of the entries of the owned particles `rows` (a
@@ -110,6 +106,17 @@ class Neighbours:
         ptr, idx = kernels().keep_entries(self.ptr, self.idx, self.n_rows, marked,
                                           by_column=True)
         return Neighbours(ptr=ptr.astype(self.ptr.dtype), idx=idx, radius=self.radius)
+
+
+def row_entries(ptr, rows):
+    """(entries, owner): the positions of the entries of the CSR rows `rows` (indices) of the
+    row offsets ptr, row after row, and the position in `rows` of each: the rows' own entries,
+    without a mask over every entry."""
+    rows = np.asarray(rows, dtype=np.int64)
+    counts = ptr[rows + 1] - ptr[rows]
+    owner = np.repeat(np.arange(len(rows)), counts)
+    starts = np.cumsum(counts) - counts
+    return ptr[rows][owner] + np.arange(counts.sum()) - starts[owner], owner
 
 
 def find_neighbours(x_local, n_owned, radius, backend="compiled"):

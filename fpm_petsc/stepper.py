@@ -19,6 +19,7 @@ import numpy as np
 from .diagnostics import VOLUME_EDGE
 from .geometry import FLUID
 from .kernels.taylor import linear_fits, value_weights
+from .neighbours import row_entries
 from .parallel import (RCB, first_given, global_count, global_max, global_sum, migrate,
                        needs_rebalance)
 from .pressure import PoissonSystem
@@ -405,9 +406,7 @@ def _zero_rows(ops, rows):
     rows' own offsets (not a mask over every entry: 10 -> 1 ms a step at 1e5 particles)."""
     if not len(rows):
         return
-    layout = ops.laplacian.indptr  # every operator has the same CSR layout
-    first, counts = layout[rows], layout[rows + 1] - layout[rows]
-    entries = np.repeat(first - (np.cumsum(counts) - counts), counts) + np.arange(counts.sum())
+    entries, _ = row_entries(ops.laplacian.indptr, rows)  # every operator has this layout
     for m in ops.gradient + [ops.laplacian]:
         m.data[entries] = 0.0
 

@@ -122,7 +122,7 @@ def keep_entries(ptr, idx, n_rows, keep, by_column=False):
     with `by_column` those whose neighbour is marked in it (one per local particle)."""
     keep = np.asarray(keep, dtype=bool)
     keep = keep[np.asarray(idx)] if by_column else keep
-    rows = np.repeat(np.arange(n_rows), np.diff(ptr))[keep]
+    rows = row_of(ptr, n_rows)[keep]
     return (np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n_rows))]).astype(np.int64),
             np.asarray(idx)[keep].astype(np.int32))
 

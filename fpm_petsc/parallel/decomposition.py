@@ -200,7 +200,7 @@ def migrate(comm, destination, arrays):
     for name, values in arrays.items():
         values = np.asarray(values)
         width = values.dtype.itemsize * int(np.prod(values.shape[1:], dtype=np.int64))
-        layout.append((name, values.dtype, values.shape[1:], width))
+        layout.append((name, values, width))
         rows.append(np.ascontiguousarray(values[order]).view(np.uint8).reshape(len(order), width))
     row_bytes = sum(w for *_, w in layout)
     packed = np.ascontiguousarray(np.concatenate(rows, axis=1)) if rows and len(order) \
@@ -211,11 +211,10 @@ def migrate(comm, destination, arrays):
     comm.Alltoallv([packed.reshape(-1), send, MPI.BYTE], [received.reshape(-1), recv, MPI.BYTE])
     before = int(recv_counts[:comm.rank].sum())  # rows from the lower ranks come first
     out, start = {}, 0
-    for (name, dtype, shape, width), values in zip(layout, arrays.values()):
-        column = np.ascontiguousarray(received[:, start:start + width]).view(dtype)
-        column = column.reshape((n_recv,) + shape)
-        out[name] = np.concatenate([column[:before], np.asarray(values)[staying],
-                                    column[before:]])
+    for name, values, width in layout:
+        column = np.ascontiguousarray(received[:, start:start + width]).view(values.dtype)
+        column = column.reshape((n_recv,) + values.shape[1:])
+        out[name] = np.concatenate([column[:before], values[staying], column[before:]])
         start += width
     return out
 
