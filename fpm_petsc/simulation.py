@@ -2,6 +2,7 @@
 solver), step to the end time (time step, step, diagnostics, outputs, health), end (the last
 snapshot, a checkpoint of the last good step, summary.json). The numerical core below it knows
 nothing of files; the outputs are io/'s."""
+import sys
 import time
 
 import numpy as np
@@ -25,6 +26,11 @@ from .timestep import TimeStepControl
 PARTICLE_COUNTS = ("particles_added", "particles_removed", "particles_entered", "particles_left",
                    "particles_clamped")
 LOOP_STAGES = ("diagnostics", "output")
+# A fluid with more than half of its particles on the free surface is thinner than its
+# stencils (a few spacings): the rotating square patch at L / dx = 40 and 60 passed it by
+# omega t = 5.4 and 6.6 and lost 13% and 5% of its volume, at 80 it stayed at 47% and within
+# 1.1%; no other hard case went above 36% (docs/stability.md).
+THIN_SURFACE_SHARE = 0.5
 
 
 class Simulation:
@@ -69,6 +75,7 @@ class Simulation:
         self.geometry_every = scene.output["geometry_every"]
         self.geometry = None  # the last row's Delaunay column (the volume)
         self.accuracy = Accuracy()
+        self._warned_thin = False
         g = scene.fluid["gravity"]
         self._energy_terms = dict(gravity=np.array(g) if any(g) else None,
                                   sigma=scene.fluid["surface_tension"])
@@ -113,6 +120,7 @@ class Simulation:
                         row = self._row(dt, info, time.perf_counter() - start)
                         csv.write(row)
                     self.health.check_step(self.state, row, info)
+                    self._warn_if_thin(row)
                     good = self.state.copy()
                     self._check_signals(signals)
                     if self.checkpoints.due(self.state.step):
@@ -174,6 +182,20 @@ class Simulation:
                 or self.state.time >= self.next_output - 1e-12
                 or self.state.time >= self.end_time - 1e-12 * self.end_time)
 
+    def _warn_if_thin(self, row):
+        """One warning on stderr (rank 0) the first time most of the fluid is on the free
+        surface (THIN_SURFACE_SHARE): its volume and pressure are not resolved there."""
+        share = row["n_free_surface"] / max(row["n_fluid"], 1)
+        if share <= THIN_SURFACE_SHARE or self._warned_thin:
+            return
+        self._warned_thin = True
+        if self.comm.rank == 0:
+            print(f"warning: at step {row['step']}, t = {row['time']:.6g}, {100 * share:.0f}% "
+                  "of the fluid particles are on the free surface: the fluid is thinner than "
+                  "its stencils (a few spacings) and its volume and pressure are not resolved "
+                  "there; a smaller spacing resolves it (docs/stability.md)", file=sys.stderr,
+                  flush=True)
+
     def _progress(self, row, t_start):
         """One progress line (rank 0, unless quiet): step, time, dt, particles, pressure, speed,
         wall time and the time left at the average rate so far."""
@@ -222,13 +244,14 @@ class Accuracy:
     mean RMS of the divergence the projection leaves (|div v| dt, a step's relative volume
     error), the largest true residual of the pressure solves, the most fallback stencil rows and
     thin-fluid Dirichlet rows of a step, the largest share of sum |v|^2 the velocity filter took
-    in a step."""
+    in a step, the largest share of the fluid particles on the free surface."""
 
     def __init__(self):
         self.steps = 0
         self.values = {"divergence_max": 0.0, "divergence_rms_mean": 0.0,
                        "pressure_residual_max": 0.0, "fallback_rows_max": 0,
-                       "thin_rows_max": 0, "filter_damping_max": 0.0}
+                       "thin_rows_max": 0, "filter_damping_max": 0.0,
+                       "surface_share_max": 0.0}
 
     def update(self, row):
         v = self.values
@@ -239,6 +262,8 @@ class Accuracy:
         v["fallback_rows_max"] = max(v["fallback_rows_max"], row["fallback_rows"])
         v["thin_rows_max"] = max(v["thin_rows_max"], row["thin_rows"])
         v["filter_damping_max"] = max(v["filter_damping_max"], row["filter_damping"])
+        v["surface_share_max"] = max(v["surface_share_max"],
+                                     row["n_free_surface"] / max(row["n_fluid"], 1))
 
     def summary(self):
         return dict(self.values)

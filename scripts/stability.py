@@ -68,10 +68,13 @@ def colagrossi_pressure(x, y, side=1.0, omega=1.0, rho=1.0, terms=200):
 
 class Case:
     """What the script knows of a case beyond its scene: whether it is in the fast subset, its
-    impacts (time windows in which an inviscid flow may lose energy), and its own checks."""
+    impacts (time windows in which an inviscid flow may lose energy), its own checks, and
+    whether its first step is run alone too (output/first_step, for the rotating patch's
+    initial pressure)."""
 
-    def __init__(self, fast=False, impacts=None, checks=None):
+    def __init__(self, fast=False, impacts=None, checks=None, first_step=False):
         self.fast, self.impacts, self.checks = fast, impacts, checks
+        self.first_step = first_step
 
 
 def block_impact(gap, closing, share):
@@ -109,7 +112,7 @@ CASES = {  # the fast ones first, the costliest last
     "cloud_displaced": Case(fast=True),
     "cloud_wedge": Case(fast=True),
     "cloud_filament": Case(fast=True),
-    "rotating_patch": Case(checks=lambda *a: patch_checks(*a)),
+    "rotating_patch": Case(checks=lambda *a: patch_checks(*a), first_step=True),
     "dam_h30": Case(), "dam_h20": Case(), "dam_h25": Case(), "dam_h35": Case(),
     "dam_lattice": Case(), "dam_jittered": Case(),
     "dam_inviscid": Case(impacts=front_at_wall(0.6)),
@@ -118,7 +121,9 @@ CASES = {  # the fast ones first, the costliest last
     "square_sigma10": Case(), "square_mu001": Case(), "square_mu001_h304": Case(),
     "collision_we500": Case(), "collision_b025": Case(), "collision_b050": Case(),
     "collision_b075": Case(), "collision_unequal": Case(), "collision_random": Case(),
+    "cloud_wedge_fine": Case(),
     "dam_4x": Case(),
+    "rotating_patch_fine": Case(checks=lambda *a: patch_checks(*a), first_step=True),
     "drop_rest": Case(checks=lambda *a: rest_checks(*a)),
     "dam_16x": Case(),
 }
@@ -141,8 +146,9 @@ def _command(name, output, ranks, end_time=None, program=PROGRAM):
 
 def run_case(name, output, ranks, program=PROGRAM):
     """`fpm-petsc check`, then the run, into a fresh `output` (an earlier run's files are
-    removed first); the rotating patch also takes its first step alone (output/first_step).
-    Writes output/stability_run.json: the statuses, stderr's last lines, the wall time."""
+    removed first); a case with `first_step` (the rotating patches) also takes its first step
+    alone (output/first_step). Writes output/stability_run.json: the statuses, stderr's last
+    lines, the wall time."""
     shutil.rmtree(output, ignore_errors=True)
     os.makedirs(output)
     env = _environment()
@@ -156,7 +162,7 @@ def run_case(name, output, ranks, program=PROGRAM):
               "status": run.returncode, "error": _last_line(run.stderr),
               "elapsed": time.perf_counter() - start,
               "command": " ".join(_command(name, output, ranks)).replace(ROOT + os.sep, "")}
-    if name == "rotating_patch" and run.returncode != 2:
+    if CASES[name].first_step and run.returncode != 2:
         first = subprocess.run(_command(name, os.path.join(output, "first_step"), ranks, 1e-3,
                                         program), env=env, capture_output=True, text=True,
                                check=False)

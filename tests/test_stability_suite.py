@@ -22,6 +22,7 @@ from fpm_petsc.simulation import Simulation
 from fpm_petsc.study.measures import equivalent_radius
 
 from compare import assert_same_state
+from scenes import DISK, drop_scene
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
 import stability  # noqa: E402
@@ -306,3 +307,19 @@ def test_a_displaced_cloud_steps_alike_on_one_and_all_ranks(comm):
             sim.stepper.step(sim.state, sim.time_step())
         states.append(sim.state)
     assert_same_state(comm, states[0], states[1], tolerance=1e-6)
+
+
+@pytest.mark.parallel
+def test_a_fluid_thinner_than_its_stencils_is_warned_of_once(comm, tmp_path, capfd):
+    """A strip of three rows has most of its particles on the free surface: the run warns
+    once on stderr (rank 0) and summary.json says the share; a disk of radius 10 spacings (18%
+    on the surface) runs without the warning."""
+    strip = 'shape = "box"\nmin = [0.0, 0.0]\nmax = [3.0, 0.2]'
+    for name, body, thin in (("strip", strip, True), ("disk", DISK, False)):
+        out = comm.bcast(str(tmp_path / name), root=0)
+        sim = Simulation(comm, drop_scene(name=name, body=body, end_time=0.03,
+                                          fluid="viscosity = 0.0"), output=out, quiet=True)
+        share = sim.run()["accuracy"]["surface_share_max"]
+        warnings = capfd.readouterr().err.count("thinner than its stencils")
+        assert (share > 0.5) == thin, (name, share)
+        assert warnings == (1 if thin and comm.rank == 0 else 0), name
