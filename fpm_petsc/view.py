@@ -7,6 +7,7 @@ import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
 from . import wls
+from .domain import image_shifts
 from .geometry import FLUID
 from .kernels import get as kernels
 from .kernels.taylor import weight
@@ -57,6 +58,8 @@ class LocalView:
     neighbours: Neighbours
     active: np.ndarray
     fluid_l: np.ndarray
+    decomposition: object = None  # the distribution it was built on (for peers)
+    domain: object = None  # the periodic domain, or None
     _derived: dict = field(default_factory=dict)  # what is computed once per view (derived)
 
     @classmethod
@@ -69,7 +72,8 @@ class LocalView:
         return cls(halo=halo, x=x_l, kind=kind_l, normal=halo.extend(state["normal"]),
                    ids=np.concatenate([state["ids"], halo.ghost_ids]),
                    neighbours=find_neighbours(x_l, state.n, h),
-                   active=np.ones(state.n, dtype=bool), fluid_l=kind_l == FLUID)
+                   active=np.ones(state.n, dtype=bool), fluid_l=kind_l == FLUID,
+                   decomposition=decomposition, domain=domain)
 
     @property
     def n_owned(self):
@@ -81,6 +85,14 @@ class LocalView:
 
     def destroy(self):
         self.halo.destroy()
+
+    def peers(self, distance):
+        """The other ranks whose boxes come within `distance` of this rank's (periodic images
+        too): every rank that can own a particle that near an owned one (local)."""
+        rank = self.halo.comm.rank
+        shifts = image_shifts(self.domain, self.decomposition.dim)
+        near = self.decomposition.neighbour_ranks(rank, distance, shifts, self.domain)
+        return [int(q) for q in near if q != rank]
 
     def deactivate(self, inactive):
         """The owned particles of the mask `inactive` leave the step: out of every neighbour

@@ -17,10 +17,11 @@ step's whole MPI traffic per rank, hypre's included (which neither count above s
     .venv/bin/python scripts/scaling.py --model --output out/scaling \
         --records out/scaling_counts/scaling.json
 
-append to out/scaling/scaling.json (`--choose`: the seconds of management's choice, which every
-rank makes over all ranks' candidates, for K candidates); `--model` fits docs/scaling.md's model to the records there
-and writes out/scaling/scaling.md (the measured tables, the fit, its check against the 2-rank
-runs and its predictions for 64 and 1024 ranks at 1e6 to 1e8 particles).
+append to out/scaling/scaling.json (`--choose`: the seconds of management's choice of K
+candidates on one rank, what a rank pays for its own and its peers'); `--model` fits
+docs/scaling.md's model to the records there and writes out/scaling/scaling.md (the measured
+tables, the fit, its check against the 2-rank runs and its predictions for 64 and 1024 ranks at
+1e6 to 1e8 particles).
 """
 import argparse
 import json
@@ -68,14 +69,13 @@ def worker(args):
 
     from fpm_petsc.effects import management
 
-    candidates = []  # management's candidates in each of its choices (all ranks')
+    candidates = []  # this rank's own management candidates in each of its choices
 
-    def counted(comm, items, gathered=management.gathered):
-        every = gathered(comm, items)
-        candidates.append(len(every))
-        return every
+    def counted(comm, peers, own, exchange=management.peer_candidates):
+        candidates.append(len(own[1]) if isinstance(own, tuple) else len(own))
+        return exchange(comm, peers, own)
 
-    management.gathered = counted
+    management.peer_candidates = counted
     PETSc.Log.begin()
     world = MPI.COMM_WORLD
     comm = CountingComm(world)
@@ -108,12 +108,13 @@ def worker(args):
                for k, v in sim.timers.petsc_traffic().items()},
         peak_rss_bytes=peak_rss_bytes())
     ranks = world.gather(rank)
+    all_candidates = world.allreduce(sum(candidates))
     latency, bandwidth = _machine(world)
     if world.rank == 0:
         record = dict(ranks=world.size, n_target=n_target, particles=sum(r["owned"] for r in ranks),
                       steps=steps, warmup=args.warmup, setup_wall_s=setup_wall,
                       pressure_iterations=iterations, per_rank=ranks,
-                      management_candidates_per_step=sum(candidates) / steps,
+                      management_candidates_per_step=all_candidates / steps,
                       allreduce_latency_s=latency, bandwidth_bytes_s=bandwidth,
                       time=sim.state.time)
         print("RECORD " + json.dumps(record), flush=True)
@@ -150,8 +151,8 @@ def _machine(comm, repeats=2000, megabyte=1 << 20):
 
 def choice_seconds(counts, separation=0.042, spacing=0.05):
     """{"choose": [[K, seconds], ...]}: management's choice (effects.management._choose_fills) of
-    K fill candidates scattered one per spacing^2 (one rank): what every rank does with all
-    ranks' candidates."""
+    K fill candidates scattered one per spacing^2 (one rank): what a rank does with its own and
+    its peers' candidates."""
     import fpm_petsc  # noqa: F401
     import numpy as np
     from mpi4py import MPI
@@ -166,7 +167,7 @@ def choice_seconds(counts, separation=0.042, spacing=0.05):
         candidates = [(rng.uniform(0, side, 2), float(rng.uniform(1, 2)), (i, i + 1, i + 2))
                       for i in range(k)]
         t0 = time.perf_counter()
-        _choose_fills(MPI.COMM_SELF, candidates, separation)
+        _choose_fills(MPI.COMM_SELF, [], candidates, separation, 2.0)
         timed.append([k, time.perf_counter() - t0])
         print(f"  {k} candidates: {timed[-1][1]:.3f} s", flush=True)
     return {"choose": timed}

@@ -4,7 +4,7 @@ step on the slowest of P ranks with N particles,
     T(N, P) = lambda * sum_s t_s(N / P)                          (compute)
             + M(N, P) * alpha + B(N, P) / beta                   (point to point)
             + R(N) * alpha_r * ceil(log2 P)                      (collectives)
-            + s * k * N                                          (what every rank does for all)
+            + s * k * (N / P) * min(P - 1, Q)                    (the peers' candidates)
 
 t_s(n): the wall seconds of stage s (the loop's untimed rest one more) for n particles on one
 rank, interpolated in log n between the one-rank runs' seconds per particle, held at the end
@@ -13,8 +13,9 @@ over the mean (the stages' work is the fluid's); M: the point-to-point messages 
 step, m0 + m1 log2 P fitted to the monitored runs (Open MPI's count: ours, PETSc's and hypre's),
 scaled by the pressure iterations; B = b_g * g, g = kappa sqrt(N / P) the ghosts of the busiest
 rank, b_g the bytes it sends per ghost; R: the collective operations per step (monitored); k N the
-management candidates a step (all ranks': each rank gathers them all and makes the same choice),
-s the seconds of that choice per candidate (scaling.py --choose).
+management candidates a step (all ranks'), s the seconds of the choice per candidate
+(scaling.py --choose): each rank decides its own (in its compute) with all of its peers' (up to Q,
+the boxes around it in 2D, each sending all its candidates).
 alpha, beta, alpha_r: this machine's measured latency and bandwidth for the check against its
 own 2-rank runs, a cluster's (assumed: CLUSTER) for the predictions."""
 import math
@@ -24,6 +25,7 @@ import numpy as np
 CLUSTER = dict(alpha=2e-6, beta=10e9, alpha_r=2e-6)  # InfiniBand-class network (assumed)
 PREDICT_N = (1e6, 1e7, 1e8)
 PREDICT_P = (64, 1024)
+PEERS = 8  # the most boxes around a box of a 2D RCB that send it their candidates (Q)
 
 
 def _busiest(record, key):
@@ -112,15 +114,15 @@ class Model:
         its = a * n ** e / self.reference_iterations  # iterations relative to the fit's runs
         lam = (self.imbalance if imbalance is None else imbalance) if p > 1 else 1.0
         compute = lam * sum(self.stage_seconds(n / p).values())
-        serial = self.choice_seconds * self.candidates * n
+        peers = self.choice_seconds * self.candidates * n / p * min(p - 1, PEERS)
         if p == 1:
-            return dict(compute=compute, messages=0.0, bytes=0.0, collectives=0.0, serial=0.0)
+            return dict(compute=compute, messages=0.0, bytes=0.0, collectives=0.0, peers=0.0)
         messages = (self.messages[0] + self.messages[1] * math.log2(p)) * its
         ghosts = self.kappa * math.sqrt(n / p)
         return dict(compute=compute, messages=messages * machine["alpha"],
                     bytes=self.bytes_per_ghost * ghosts / machine["beta"],
                     collectives=self.collectives * its * machine["alpha_r"]
-                    * math.ceil(math.log2(p)), serial=serial)
+                    * math.ceil(math.log2(p)), peers=peers)
 
 
 def _measured_two_ranks(records):
@@ -218,7 +220,7 @@ def _measured(records):
 def _check(model, records):
     lines = ["## Check: the model against this machine's 2-rank runs", "",
              "| N | measured s/step (slowest rank) | model s/step | model: compute, messages, "
-             "bytes, collectives, serial | measured 1 -> 2 speed-up | model |",
+             "bytes, collectives, peers' candidates | measured 1 -> 2 speed-up | model |",
              "| --- | --- | --- | --- | --- | --- |"]
     ones = {r["particles"]: r for r in records if r["ranks"] == 1}
     for r in _measured_two_ranks(records):
@@ -241,10 +243,11 @@ def _predictions(model):
              f"{CLUSTER['alpha'] * 1e6:.0f} us, beta = {CLUSTER['beta'] / 1e9:.0f} GB/s, "
              f"alpha_r = {CLUSTER['alpha_r'] * 1e6:.0f} us per level; assumed)", "",
              "| N | ranks | particles/rank | s/step | compute | messages | bytes | collectives | "
-             "serial | efficiency | limited by |", "| --- | --- | --- | --- | --- | --- | --- | "
+             "peers' candidates | efficiency | limited by |",
+             "| --- | --- | --- | --- | --- | --- | --- | "
              "--- | --- | --- | --- |"]
     for n in PREDICT_N:
-        serial = sum(model.terms(n, 1, CLUSTER).values())
+        alone = sum(model.terms(n, 1, CLUSTER).values())
         for p in PREDICT_P:
             t = model.terms(n, p, CLUSTER)
             total = sum(t.values())
@@ -252,5 +255,5 @@ def _predictions(model):
             limit = max(comm, key=comm.get)
             lines.append(f"| {n:.0e} | {p} | {n / p:.3g} | {total:.3f} | "
                          + " | ".join(f"{v:.4f}" for v in t.values())
-                         + f" | {serial / (p * total):.2f} | {limit} |")
+                         + f" | {alone / (p * total):.2f} | {limit} |")
     return lines

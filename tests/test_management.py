@@ -79,6 +79,59 @@ def test_one_and_all_ranks_make_the_same_particles(comm):
     assert_same_state(comm, sim.state, serial.state, names=("x", "v", "p"), tolerance=1e-12)
 
 
+def _riddled_drop(comm):
+    """The lattice drop with an eighth of its particles taken out (by id, the same on every rank
+    count) and a crowded partner 0.22 spacings from every 13th: many holes and pairs, near one
+    another and across the ranks' boundaries."""
+    sim = Simulation(comm, drop_scene(), quiet=True)
+    state = sim.state
+    ids = state["ids"]
+    state.arrays = {k: v[(ids * 2654435761) % 8 != 0] for k, v in state.arrays.items()}
+    fluid = state["kind"] == FLUID
+    crowded = np.flatnonzero(fluid & (state["ids"] % 13 == 5))
+    extra = {k: v[crowded] for k, v in state.arrays.items()}
+    extra["x"] = extra["x"] + [0.02, 0.011]
+    extra["ids"] = state.next_id + extra["ids"]
+    state.arrays = {k: np.concatenate([v, extra[k]]) for k, v in state.arrays.items()}
+    state.next_id = 2 * state.next_id
+    state.arrays["v"] = np.stack([state["x"][:, 1], -state["x"][:, 0]], axis=1)
+    state.arrays["mass"] = np.where(state["kind"] == FLUID, 0.01, 0.0)
+    sim.stepper.views.forget()
+    return sim
+
+
+@pytest.mark.multirank
+def test_a_riddled_cloud_is_managed_alike_on_one_and_all_ranks(comm):
+    """Each rank decides its own candidates with its peers' only (parallel.ordered); the
+    choice, the new particles' ids and every value are the one-rank run's, and a second pass
+    too (the pairs of the first pass's fills)."""
+    sim, serial = _riddled_drop(comm), _riddled_drop(MPI.COMM_SELF)
+    for _ in range(2):
+        changes, alone = _manage(sim), _manage(serial)
+        assert (changes.added, changes.removed) == (alone.added, alone.removed)
+        assert_same_state(comm, sim.state, serial.state, names=("x", "v", "p", "mass"),
+                          tolerance=1e-12)
+        assert sim.state.next_id == serial.state.next_id
+    assert changes.added + alone.added > 0  # the second pass has work too
+
+
+def test_a_rank_decides_with_its_neighbours_only(comm):
+    """The peers of a rank are the ranks whose boxes come within the reach of a candidate's
+    conflicts (management.peer_distance: 3.9 spacings by default), not every rank: a strip 60
+    spacings long cut into a box a rank (20 spacings wide on 3 ranks) gives each box its two
+    neighbours at most."""
+    from fpm_petsc.effects.management import peer_distance
+
+    strip = 'shape = "box"\nmin = [0.0, 0.0]\nmax = [6.0, 0.5]'
+    sim = Simulation(comm, drop_scene(body=strip), quiet=True)
+    view = sim.stepper.views.current(sim.state)
+    distance = peer_distance(sim.stepper.part("management").thresholds)
+    assert 3.88 < distance < 3.89
+    peers = view.peers(distance * 0.1)
+    assert set(peers) <= {comm.rank - 1, comm.rank + 1} - {-1, comm.size}
+    assert comm.allreduce(len(peers)) == 2 * (comm.size - 1)  # the peers name each other
+
+
 def test_new_particles_get_the_linear_fit_of_their_neighbours(comm):
     velocity = lambda x: np.stack([1.0 + 2.0 * x[:, 0] - x[:, 1], 0.5 * x[:, 1]], axis=1)
     pressure = lambda x: 3.0 - x[:, 0] + 4.0 * x[:, 1]
@@ -194,7 +247,8 @@ def test_the_fills_chosen_are_the_sequential_choice(comm, periodic):
              tuple(int(i) for i in sorted(rng.choice(500, 3, replace=False))))
             for _ in range(150)]
     merging = {7, 8, 9, 100}
-    chosen = _choose_fills(comm, mine, 0.08, merging, domain)
+    others = [q for q in range(comm.size) if q != comm.rank]  # the points lie anywhere
+    chosen, added = _choose_fills(comm, others, mine, 0.08, 0.75, merging, domain)
     every = sorted(((g, k, p, r) for r, part in enumerate(comm.allgather(mine))
                     for p, g, k in part), key=lambda c: (-round(c[0], 12), c[1]))
     expected = []
@@ -205,6 +259,9 @@ def test_the_fills_chosen_are_the_sequential_choice(comm, periodic):
         d = domain.nearest_image(d) if periodic else d
         if (np.hypot(d[:, 0], d[:, 1]) >= 0.08).all():
             expected.append((point, gap, key, rank, len(expected)))
-    same = len(chosen) == len(expected) and all(
-        a[1:] == b[1:] and np.array_equal(a[0], b[0]) for a, b in zip(chosen, expected))
+    # every rank knows every fill here; a fill's place among all (its id) only where it is own
+    got = {(c[3], c[2]): (tuple(c[0]), c[1], c[4]) for c in chosen}
+    want = {(e[3], e[2]): (tuple(e[0]), e[1], e[4] if e[3] == comm.rank else -1)
+            for e in expected}
+    same = got == want and len(chosen) == added
     assert comm.allreduce(same, op=MPI.LAND) and 10 < len(chosen) < 150 * comm.size

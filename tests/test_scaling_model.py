@@ -61,7 +61,9 @@ def test_the_terms_of_a_step():
     assert t["messages"] == pytest.approx((100 + 50 * 4) * 1e-6)
     assert t["bytes"] == pytest.approx(200 * 4 * 1000 / 1e9, rel=1e-3)  # ghosts are whole
     assert t["collectives"] == pytest.approx(30 * 3e-6 * 4)
-    assert t["serial"] == pytest.approx(5e-6 * 1e-3 * 1.6e7)
+    # each rank chooses with its peers' candidates too: 8 peers' 1e6 particles' worth at 16 ranks
+    assert t["peers"] == pytest.approx(5e-6 * 1e-3 * 1e6 * 8)
+    assert model.terms(1.6e7, 2, MACHINE)["peers"] == pytest.approx(5e-6 * 1e-3 * 8e6 * 1)
     one = model.terms(1.6e7, 1, MACHINE)
     assert one["compute"] == pytest.approx(3e-6 * 1.6e7) and one["messages"] == 0.0
 

@@ -20,9 +20,10 @@ The total mass stays as it is; a merge keeps the momentum, a fill changes it by 
 new particle's interpolated velocity is from its corners'.
 
 Each rank proposes the candidates it owns (a triangle belongs to the owner of its lowest-id
-corner, a pair to the owner of its lower id); the few candidates of all ranks are gathered and
-every rank makes the same choice, so 1 and N ranks add and remove the same particles with the same
-new permanent ids (state.next_id onwards).
+corner, a pair to the owner of its lower id) and decides them with the ranks around it only
+(parallel.ordered: the greedy rule in one global order, in rounds with the peers), so 1 and N
+ranks add and remove the same particles with the same new permanent ids (state.next_id
+onwards: a new particle's id is its place among all new ones in the order of the choice).
 """
 from dataclasses import dataclass
 
@@ -33,7 +34,8 @@ from ..domain import image_shifts
 from ..geometry import FLUID, nearest_wall
 from ..kernels import get as kernels
 from ..kernels.taylor import value_weights
-from ..parallel import gathered, global_count
+from ..parallel import global_count
+from ..parallel.ordered import TAKEN, decide_in_order, peer_candidates, positions_in_order
 from ..surface import SURFACE_TOLERANCE, beyond_surface
 from ..view import circumcircles
 from .base import Part
@@ -110,14 +112,16 @@ def manage(comm, state, local, settings, physics, walls):
 
     domain = physics.domain
     m_l = local.extend(state["mass"])
+    peers = local.peers(peer_distance(settings) * dx)
     pairs, where = _merge_candidates(x_l, ids_l, fluid_l, state.n, settings.merge_distance * dx)
-    pairs = _choose_pairs(comm, pairs)
+    pairs = _choose_pairs(comm, peers, pairs)
     merging = {i for pair in pairs for i in pair}
     # a hole's point is farther than fill_gap dx from its corners: its circumradius is larger
     large = local.large_triangles(settings.fill_gap * dx)
     fills = _fill_candidates(x_l, large, ids_l, fluid_l, surface_l, normal_l, state.n, settings,
                              dx, walls, domain)
-    fills = _choose_fills(comm, fills, settings.fill_gap * dx, merging, domain)
+    fills, added = _choose_fills(comm, peers, fills, settings.fill_gap * dx,
+                                 settings.fill_edge * dx / np.sqrt(3.0), merging, domain)
 
     arrays = state.arrays
     # each id's first local index: the owned particle where this rank owns it
@@ -137,7 +141,7 @@ def manage(comm, state, local, settings, physics, walls):
             k = local_index.get(corner, -1)
             if 0 <= k < state.n:
                 arrays["mass"][k] -= FILL_SHARE * m_l[k]
-    mine = [f for f in fills if f[3] == comm.rank]
+    mine = sorted((f for f in fills if f[3] == comm.rank), key=lambda f: f[4])
     new_x = np.array([f[0] for f in mine], dtype=np.float64).reshape(-1, 2)
     new_ids = np.array([state.next_id + f[4] for f in mine], dtype=np.int64)
     new_v, new_p = _interpolate(new_x, x_l, fluid_l, v_l, p_l, physics)
@@ -151,8 +155,19 @@ def manage(comm, state, local, settings, physics, walls):
              "curvature": np.zeros(n_new)}
     state.keep(~gone)
     state.append(extra)
-    state.next_id += len(fills)
-    return Changes(added=len(fills), removed=removed)
+    state.next_id += added
+    return Changes(added=added, removed=removed)
+
+
+def peer_distance(settings):
+    """In spacings, how near the ranks whose candidates can bear on this rank's come: a fill's
+    point lies within fill_edge / sqrt(3) of each corner of its triangle (the circumradius of an
+    acute triangle is at most its longest edge over sqrt(3); an obtuse one's point is the middle
+    of its longest edge), and two points conflict within fill_gap; a fill is held back by a
+    merging corner, and a merge by a pair that shares a particle."""
+    t = settings
+    return max(2 * t.fill_edge / np.sqrt(3.0) + t.fill_gap, t.fill_edge + t.merge_distance,
+               2 * t.merge_distance) * (1 + 1e-9)
 
 
 def _merge_into(arrays, a, b, x_l, v_l, p_l, m_l, surface_l):
@@ -210,32 +225,49 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
             for k in np.flatnonzero(hole)]
 
 
-def _choose_fills(comm, candidates, separation, merging=(), domain=None):
-    """The same choice on every rank: [(point, gap, key, rank, order)], the largest gaps first
-    (ties by key), none within `separation` of one chosen before (the nearest periodic image's
-    distance in a periodic domain), none with a corner in a pair that merges now (the next
-    pass fills it). The candidates closer than `separation` are found once (_close_pairs), so
-    the choice costs in proportion to the candidates."""
-    mine = (np.array([c[0] for c in candidates], dtype=np.float64).reshape(-1, 2),
-            np.array([c[1] for c in candidates], dtype=np.float64),
-            np.array([c[2] for c in candidates], dtype=np.int64).reshape(-1, 3))
-    every = gathered(comm, [mine])  # [(rank, (points, gaps, keys))]: one array each per rank
-    points, gaps, keys = (np.concatenate([part[k] for _, part in every]) for k in range(3))
-    ranks = np.concatenate([np.full(len(part[1]), rank) for rank, part in every])
+def _choose_fills(comm, peers, candidates, separation, widest, merging=(), domain=None):
+    """([(point, gap, key, rank, order)] of the fills chosen among this rank's and its peers'
+    candidates [(point, gap, key)], the number chosen on all ranks) (collective). The rule, the
+    same on every rank count: the largest gaps first (ties by key), none within `separation` of
+    one chosen before (the nearest periodic image's distance in a periodic domain), none with a
+    corner in a pair that merges now (the next pass fills it); `order`, a chosen fill's place
+    among all chosen ones (-1 for a peer's), makes its id. Each rank decides its own with its
+    peers' (parallel.ordered); the home ranks that number them take the gaps, (separation,
+    widest], in equal stretches."""
+    own = (np.array([c[0] for c in candidates], dtype=np.float64).reshape(-1, 2),
+           np.array([c[1] for c in candidates], dtype=np.float64),
+           np.array([c[2] for c in candidates], dtype=np.int64).reshape(-1, 3))
+    theirs = peer_candidates(comm, peers, own)
+    parts = [(comm.rank, own)] + [(q, theirs[q]) for q in peers]
+    points, gaps, keys = (np.concatenate([part[k] for _, part in parts]) for k in range(3))
+    ranks = np.concatenate([np.full(len(part[1]), q, dtype=np.int64) for q, part in parts])
+    index = np.concatenate([np.arange(len(part[1]), dtype=np.int64) for _, part in parts])
+    n_own = len(own[1])
     rounded = np.array([round(float(g), 12) for g in gaps])
-    order = np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0], -rounded))
-    points, gaps, keys, ranks = points[order], gaps[order], keys[order], ranks[order]
-    blocked = np.isin(keys, np.fromiter(merging, np.int64, len(merging))).any(axis=1)
-    later, earlier = _close_pairs(points, separation, domain).T[::-1]  # earlier < later
-    taken = ~blocked  # right where no earlier candidate is close; the rest decided in order
-    by_later = np.argsort(later, kind="stable")
-    later, earlier = later[by_later], earlier[by_later]
-    start = np.searchsorted(later, np.arange(len(points) + 1))
-    for k in np.unique(later):
-        if taken[k]:
-            taken[k] = not taken[earlier[start[k]:start[k + 1]]].any()
-    return [(points[k], float(gaps[k]), tuple(int(i) for i in keys[k]), int(ranks[k]), n)
-            for n, k in enumerate(np.flatnonzero(taken))]
+    place = np.empty(len(gaps), dtype=np.int64)
+    place[np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0], -rounded))] = np.arange(len(gaps))
+    close = _close_pairs(points, separation, domain)
+    close = np.concatenate([close, close[:, ::-1]])  # (i, j) both ways
+    before = close[(close[:, 0] < n_own) & (place[close[:, 1]] < place[close[:, 0]])]
+    before = before[np.argsort(before[:, 0], kind="stable")]
+    earlier = np.split(before[:, 1], np.searchsorted(before[:, 0], np.arange(1, n_own)))
+    blocked = np.isin(keys[:n_own], np.fromiter(merging, np.int64, len(merging))).any(axis=1)
+    known_from = _known_from(parts, ranks, index)
+    status = decide_in_order(comm, peers, np.argsort(place[:n_own]), earlier, blocked, known_from)
+    chosen = np.flatnonzero(status == TAKEN)
+    mine = chosen[chosen < n_own]
+    stretch = (widest - rounded[mine]) / (widest - separation)
+    home = np.clip((stretch * comm.size).astype(np.int64), 0, comm.size - 1)
+    order, added = positions_in_order(
+        comm, [-rounded[mine], keys[mine, 0], keys[mine, 1], keys[mine, 2]], home)
+    orders = dict(zip(mine.tolist(), order.tolist()))
+    return [(points[k], float(gaps[k]), tuple(int(i) for i in keys[k]), int(ranks[k]),
+             orders.get(int(k), -1)) for k in chosen], added
+
+
+def _known_from(parts, ranks, index):
+    """{peer: (indices among the known candidates, indices at the peer)} of the peers' parts."""
+    return {q: (np.flatnonzero(ranks == q), index[ranks == q]) for q, _ in parts[1:]}
 
 
 def _close_pairs(points, separation, domain=None):
@@ -277,14 +309,27 @@ def _merge_candidates(x_l, ids_l, fluid_l, n_owned, distance):
     return [(float(d[k]), int(ids_l[a[k]]), int(ids_l[b[k]])) for k in mine], where
 
 
-def _choose_pairs(comm, candidates):
-    """[(low id, high id)]: the closest pairs first (ties by ids), each particle in one pair."""
-    used, chosen = set(), []
-    for _, low, high in sorted(c for _, c in gathered(comm, candidates)):
-        if low not in used and high not in used:
-            used.update((low, high))
-            chosen.append((low, high))
-    return chosen
+def _choose_pairs(comm, peers, candidates):
+    """[(low id, high id)] of the pairs chosen among this rank's and its peers' candidates
+    [(distance, low id, high id)] (collective): the closest first (ties by ids), each particle in
+    one pair at most, the same on every rank count (parallel.ordered)."""
+    theirs = peer_candidates(comm, peers, candidates)
+    parts = [(comm.rank, list(candidates))] + [(q, theirs[q]) for q in peers]
+    known = [c for _, part in parts for c in part]
+    ranks = np.array([q for q, part in parts for _ in part], dtype=np.int64)
+    index = np.array([k for _, part in parts for k in range(len(part))], dtype=np.int64)
+    place = {k: n for n, k in enumerate(sorted(range(len(known)), key=lambda k: known[k]))}
+    holding = {}  # particle id -> the known pairs that hold it
+    for k, (_, low, high) in enumerate(known):
+        holding.setdefault(low, []).append(k)
+        holding.setdefault(high, []).append(k)
+    n_own = len(candidates)
+    earlier = [np.array([j for i in known[k][1:] for j in holding[i] if place[j] < place[k]],
+                        dtype=np.int64) for k in range(n_own)]
+    sequence = sorted(range(n_own), key=lambda k: place[k])
+    status = decide_in_order(comm, peers, sequence, earlier, np.zeros(n_own, dtype=bool),
+                             _known_from(parts, ranks, index))
+    return [known[k][1:] for k in np.flatnonzero(status == TAKEN)]
 
 
 def _interpolate(points, x_l, fluid_l, v_l, p_l, physics):

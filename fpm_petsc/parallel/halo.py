@@ -61,7 +61,7 @@ class Halo:
         peers = decomposition.neighbour_ranks(comm.rank, h, shifts, domain)
         outgoing = {int(q): _near_box(x, ids, boxes[q], h, shifts, q == comm.rank)
                     for q in peers}
-        incoming = _exchange_with_peers(comm, [q for q in peers if q != comm.rank], outgoing)
+        incoming = exchange_with_peers(comm, [q for q in peers if q != comm.rank], outgoing)
         if comm.rank in outgoing:  # this rank's own images, given to itself
             incoming[comm.rank] = outgoing[comm.rank]
         gx = np.concatenate([incoming[q][0] for q in peers] + [np.zeros((0, x.shape[1]))])
@@ -134,9 +134,9 @@ def _near_box(x, ids, box, h, shifts, own):
     return tuple(np.concatenate([f[k] for f in found]) for k in range(3))
 
 
-def _exchange_with_peers(comm, peers, outgoing):
-    """Send outgoing[q] = (x, ids, index) to each peer q and receive theirs (collective among
-    peers only)."""
+def exchange_with_peers(comm, peers, outgoing):
+    """Send outgoing[q] (pickled) to each peer q and receive theirs: {q: what q sent}
+    (collective among peers only; the peers must name each other)."""
     requests, incoming = [], {}
     for q in peers:
         requests.append(comm.isend(outgoing[int(q)], dest=int(q), tag=_TAG))

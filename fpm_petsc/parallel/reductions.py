@@ -56,13 +56,6 @@ def owned_offset(comm, n_owned):
     return (offset or 0) if comm.rank else 0, comm.allreduce(int(n_owned), op=MPI.SUM)
 
 
-def gathered(comm, items):
-    """[(rank, item)] of the small lists `items` of all ranks, in rank order (for the few
-    candidates every rank must decide on alike)."""
-    return [(rank, item) for rank, part in enumerate(comm.allgather(list(items)))
-            for item in part]
-
-
 def gathered_values(comm, values):
     """The 1D arrays `values` of all ranks, concatenated in rank order."""
     return np.concatenate([np.asarray(v) for v in comm.allgather(np.asarray(values))])

@@ -1,0 +1,76 @@
+"""Choices in one global order made with the neighbouring ranks only (particle management's
+fills and merges; docs/design-notes.md, "Management decided with the neighbours only").
+
+The greedy rule "take each candidate, in the global order, unless an earlier conflicting one
+was taken" gives one answer whatever the ranks. A candidate's fate hangs only on the earlier
+candidates it conflicts with, and those lie within a known distance, so each rank needs only
+the candidates of the ranks around it (`peers`): it decides its own candidates in rounds, each
+as soon as every earlier one it conflicts with is decided, and tells its peers, until no rank
+has one undecided (the earliest undecided candidate of all is decided in every round, so the
+rounds end). The positions of the chosen ones in the global order (the new particles' ids)
+come from home ranks that each sort one stretch of the order, with an exclusive scan of their
+counts. No rank sees more than its own and its peers' candidates.
+"""
+import numpy as np
+
+from .decomposition import migrate
+from .halo import exchange_with_peers
+from .reductions import global_any, owned_offset
+
+UNDECIDED, TAKEN, PASSED = 0, 1, -1
+
+
+def peer_candidates(comm, peers, own):
+    """{peer: its candidates} for this rank's `own` ones (any picklable object) sent to each
+    peer (collective among peers: `peers` must be symmetric, as the decomposition's
+    neighbour_ranks are)."""
+    return exchange_with_peers(comm, peers, {q: own for q in peers})
+
+
+def decide_in_order(comm, peers, sequence, earlier, blocked, known_from):
+    """The statuses (TAKEN or PASSED) of the known candidates: this rank's own first, then its
+    peers' (collective).
+
+    sequence: the own candidates (their indices) in the global order; earlier[k]: the indices
+    among the known candidates of those that come before own candidate k in the order and
+    conflict with it; blocked: own candidates passed over whatever comes before them;
+    known_from: {peer: (indices among the known candidates, indices at that peer)} of the peers'
+    candidates."""
+    n_own = len(blocked)
+    n_known = n_own + sum(len(at) for at, _ in known_from.values())
+    status = np.full(n_known, UNDECIDED, dtype=np.int8)
+    status[:n_own][blocked] = PASSED
+    while True:
+        for k in sequence:
+            if status[k] != UNDECIDED:
+                continue
+            before = status[earlier[k]]
+            if (before == TAKEN).any():
+                status[k] = PASSED
+            elif (before != UNDECIDED).all():
+                status[k] = TAKEN
+        theirs = exchange_with_peers(comm, list(known_from), {q: status[:n_own] for q in known_from})
+        for q, (at, index) in known_from.items():
+            status[at] = theirs[q][index]
+        if not global_any(comm, (status[:n_own] == UNDECIDED).any()):
+            return status
+
+
+def positions_in_order(comm, columns, home):
+    """(the position of each of this rank's items in the global order of every rank's items,
+    the number of items of all ranks) (collective). columns: sort keys, the first the primary one (np.lexsort's keys reversed);
+    home: each item's home rank, non-decreasing along the order (equal primary keys, equal
+    homes). Each home sorts its items, an exclusive scan of the homes' counts gives where its
+    stretch starts, and the positions go back to the items' ranks."""
+    n = len(home)
+    sent = {f"key{j}": np.asarray(c) for j, c in enumerate(columns)}
+    sent.update(rank=np.full(n, comm.rank, dtype=np.int64), index=np.arange(n, dtype=np.int64))
+    here = migrate(comm, home, sent)
+    order = np.lexsort([here[f"key{j}"] for j in reversed(range(len(columns)))])
+    start, total = owned_offset(comm, len(order))
+    position = np.empty(len(order), dtype=np.int64)
+    position[order] = start + np.arange(len(order), dtype=np.int64)
+    back = migrate(comm, here["rank"], {"index": here["index"], "position": position})
+    positions = np.empty(n, dtype=np.int64)
+    positions[back["index"]] = back["position"]
+    return positions, total
