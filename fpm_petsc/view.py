@@ -94,6 +94,17 @@ class LocalView:
         near = self.decomposition.neighbour_ranks(rank, distance, shifts, self.domain)
         return [int(q) for q in near if q != rank]
 
+    def near_box(self, points, rank, distance):
+        """Which of `points` (n, dim) lie within `distance` of the box of `rank`, under one of
+        the periodic image shifts (local)."""
+        box = self.decomposition.boxes(self.domain)[rank]
+        near = np.zeros(len(points), dtype=bool)
+        for s in image_shifts(self.domain, self.decomposition.dim):
+            moved = np.asarray(points).reshape(-1, self.decomposition.dim) + s
+            gap = np.maximum(0.0, np.maximum(box[0] - moved, moved - box[1]))
+            near |= np.sqrt((gap ** 2).sum(axis=1)) <= distance
+        return near
+
     def deactivate(self, inactive):
         """The owned particles of the mask `inactive` leave the step: out of every neighbour
         list, not active (collective: exchanges the mask)."""

@@ -69,11 +69,13 @@ def worker(args):
 
     from fpm_petsc.effects import management
 
-    candidates = []  # this rank's own management candidates in each of its choices
+    candidates, received = [], []  # this rank's own management candidates, and its peers'
 
-    def counted(comm, peers, own, exchange=management.peer_candidates):
-        candidates.append(len(own[1]) if isinstance(own, tuple) else len(own))
-        return exchange(comm, peers, own)
+    def counted(comm, peers, own, wanted, exchange=management.peer_candidates):
+        theirs = exchange(comm, peers, own, wanted)
+        candidates.append(len(own[0]))
+        received.append(sum(len(at) for _, at in theirs.values()))
+        return theirs
 
     management.peer_candidates = counted
     PETSc.Log.begin()
@@ -89,7 +91,7 @@ def worker(args):
         loop_step(sim)
     sim.timers.reset()
     sim.timers.cpu, sim.timers.meter = True, comm.read
-    iterations, candidates[:] = [], []
+    iterations, candidates[:], received[:] = [], [], []
     world.Barrier()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     for _ in range(args.steps):
@@ -106,7 +108,7 @@ def worker(args):
         mpi4py={k: dict(zip(COUNTS, (v / steps).tolist())) for k, v in sim.timers.counted.items()},
         petsc={k: dict(zip(("messages", "bytes", "reductions"), (v / steps).tolist()))
                for k, v in sim.timers.petsc_traffic().items()},
-        peak_rss_bytes=peak_rss_bytes())
+        peak_rss_bytes=peak_rss_bytes(), peer_candidates=sum(received) / steps)
     ranks = world.gather(rank)
     all_candidates = world.allreduce(sum(candidates))
     latency, bandwidth = _machine(world)

@@ -4,7 +4,7 @@ step on the slowest of P ranks with N particles,
     T(N, P) = lambda * sum_s t_s(N / P)                          (compute)
             + M(N, P) * alpha + B(N, P) / beta                   (point to point)
             + R(N) * alpha_r * ceil(log2 P)                      (collectives)
-            + s * k * (N / P) * min(P - 1, Q)                    (the peers' candidates)
+            + s * c * sqrt(N / P)                                (the peers' candidates)
 
 t_s(n): the wall seconds of stage s (the loop's untimed rest one more) for n particles on one
 rank, interpolated in log n between the one-rank runs' seconds per particle, held at the end
@@ -14,8 +14,8 @@ step, m0 + m1 log2 P fitted to the monitored runs (Open MPI's count: ours, PETSc
 scaled by the pressure iterations; B = b_g * g, g = kappa sqrt(N / P) the ghosts of the busiest
 rank, b_g the bytes it sends per ghost; R: the collective operations per step (monitored); k N the
 management candidates a step (all ranks'), s the seconds of the choice per candidate
-(scaling.py --choose): each rank decides its own (in its compute) with all of its peers' (up to Q,
-the boxes around it in 2D, each sending all its candidates).
+(scaling.py --choose): each rank decides its own (in its compute) with those its peers send, the
+ones near its box, c sqrt(N / P) a step on the busiest rank (c fitted like kappa).
 alpha, beta, alpha_r: this machine's measured latency and bandwidth for the check against its
 own 2-rank runs, a cluster's (assumed: CLUSTER) for the predictions."""
 import math
@@ -25,7 +25,6 @@ import numpy as np
 CLUSTER = dict(alpha=2e-6, beta=10e9, alpha_r=2e-6)  # InfiniBand-class network (assumed)
 PREDICT_N = (1e6, 1e7, 1e8)
 PREDICT_P = (64, 1024)
-PEERS = 8  # the most boxes around a box of a 2D RCB that send it their candidates (Q)
 
 
 def _busiest(record, key):
@@ -101,6 +100,10 @@ class Model:
                          key=lambda r: r["particles"])
         self.candidates = (counted[-1]["management_candidates_per_step"]
                            / counted[-1]["particles"]) if counted else 0.0
+        self.peer_candidates = max((_busiest(r, "peer_candidates")
+                                    / math.sqrt(r["particles"] / r["ranks"])
+                                    for r in at_reference if "peer_candidates" in r["per_rank"][0]),
+                                   default=0.0)
 
     def stage_seconds(self, n):
         """stage -> one core's wall seconds for a step of n particles (t_s(n))."""
@@ -114,7 +117,7 @@ class Model:
         its = a * n ** e / self.reference_iterations  # iterations relative to the fit's runs
         lam = (self.imbalance if imbalance is None else imbalance) if p > 1 else 1.0
         compute = lam * sum(self.stage_seconds(n / p).values())
-        peers = self.choice_seconds * self.candidates * n / p * min(p - 1, PEERS)
+        peers = self.choice_seconds * self.peer_candidates * math.sqrt(n / p)
         if p == 1:
             return dict(compute=compute, messages=0.0, bytes=0.0, collectives=0.0, peers=0.0)
         messages = (self.messages[0] + self.messages[1] * math.log2(p)) * its
@@ -162,7 +165,8 @@ def report(records):
               f"ghost per step; R = {model.collectives:.0f} collectives per step; "
               f"lambda = {model.imbalance:.3f} (at up to {model.widest_ranks} ranks); management: "
               f"{model.candidates:.2e} candidates per particle a step, "
-              f"{1e6 * model.choice_seconds:.1f} us a candidate to choose.", ""]
+              f"{1e6 * model.choice_seconds:.1f} us a candidate to choose, the busiest rank "
+              f"given {model.peer_candidates:.3f} sqrt(N/P) of its peers' a step.", ""]
     lines += _check(model, records) + [""] + _predictions(model)
     return "\n".join(lines) + "\n"
 

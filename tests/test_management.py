@@ -248,7 +248,8 @@ def test_the_fills_chosen_are_the_sequential_choice(comm, periodic):
             for _ in range(150)]
     merging = {7, 8, 9, 100}
     others = [q for q in range(comm.size) if q != comm.rank]  # the points lie anywhere
-    chosen, added = _choose_fills(comm, others, mine, 0.08, 0.75, merging, domain)
+    every_one = {q: np.arange(len(mine)) for q in others}
+    chosen, added = _choose_fills(comm, others, mine, every_one, 0.08, 0.75, merging, domain)
     every = sorted(((g, k, p, r) for r, part in enumerate(comm.allgather(mine))
                     for p, g, k in part), key=lambda c: (-round(c[0], 12), c[1]))
     expected = []

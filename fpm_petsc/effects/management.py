@@ -113,15 +113,21 @@ def manage(comm, state, local, settings, physics, walls):
     domain = physics.domain
     m_l = local.extend(state["mass"])
     peers = local.peers(peer_distance(settings) * dx)
+    pair_reach, fill_reach = (r * dx for r in send_distances(settings))
     pairs, where = _merge_candidates(x_l, ids_l, fluid_l, state.n, settings.merge_distance * dx)
-    pairs = _choose_pairs(comm, peers, pairs)
+    lows = x_l[[where[c[1:]][0] for c in pairs]].reshape(-1, x_l.shape[1])
+    pairs = _choose_pairs(comm, peers, pairs,
+                          {q: np.flatnonzero(local.near_box(lows, q, pair_reach)) for q in peers})
     merging = {i for pair in pairs for i in pair}
     # a hole's point is farther than fill_gap dx from its corners: its circumradius is larger
     large = local.large_triangles(settings.fill_gap * dx)
     fills = _fill_candidates(x_l, large, ids_l, fluid_l, surface_l, normal_l, state.n, settings,
                              dx, walls, domain)
-    fills, added = _choose_fills(comm, peers, fills, settings.fill_gap * dx,
-                                 settings.fill_edge * dx / np.sqrt(3.0), merging, domain)
+    points = np.array([f[0] for f in fills], dtype=np.float64).reshape(-1, x_l.shape[1])
+    fills, added = _choose_fills(
+        comm, peers, fills, {q: np.flatnonzero(local.near_box(points, q, fill_reach))
+                             for q in peers},
+        settings.fill_gap * dx, settings.fill_edge * dx / np.sqrt(3.0), merging, domain)
 
     arrays = state.arrays
     # each id's first local index: the owned particle where this rank owns it
@@ -159,15 +165,25 @@ def manage(comm, state, local, settings, physics, walls):
     return Changes(added=added, removed=removed)
 
 
-def peer_distance(settings):
-    """In spacings, how near the ranks whose candidates can bear on this rank's come: a fill's
-    point lies within fill_edge / sqrt(3) of each corner of its triangle (the circumradius of an
-    acute triangle is at most its longest edge over sqrt(3); an obtuse one's point is the middle
-    of its longest edge), and two points conflict within fill_gap; a fill is held back by a
-    merging corner, and a merge by a pair that shares a particle."""
+def send_distances(settings):
+    """In spacings, (pairs, fills): how near a rank's box the candidates of another must lie to
+    bear on its own or its particles. A fill's point lies within fill_edge / sqrt(3) of each
+    corner of its triangle (the circumradius of an acute triangle is at most its longest edge
+    over sqrt(3); an obtuse one's point is the middle of its longest edge), so a rank's own
+    fills' points lie within that of its box, and two points conflict within fill_gap; a pair
+    (placed at its owned particle) bears on another through a shared particle (2
+    merge_distance) or on a fill through a merging corner (fill_edge + merge_distance)."""
     t = settings
-    return max(2 * t.fill_edge / np.sqrt(3.0) + t.fill_gap, t.fill_edge + t.merge_distance,
-               2 * t.merge_distance) * (1 + 1e-9)
+    return (max(2 * t.merge_distance, t.fill_edge + t.merge_distance) * (1 + 1e-9),
+            (t.fill_edge / np.sqrt(3.0) + t.fill_gap) * (1 + 1e-9))
+
+
+def peer_distance(settings):
+    """In spacings, how near the boxes of the ranks whose candidates can bear on this rank's
+    come: a pair's owned particle lies in its owner's box, a fill's point within fill_edge /
+    sqrt(3) of it (send_distances)."""
+    pairs, fills = send_distances(settings)
+    return max(pairs, fills + settings.fill_edge / np.sqrt(3.0))
 
 
 def _merge_into(arrays, a, b, x_l, v_l, p_l, m_l, surface_l):
@@ -225,24 +241,25 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
             for k in np.flatnonzero(hole)]
 
 
-def _choose_fills(comm, peers, candidates, separation, widest, merging=(), domain=None):
-    """([(point, gap, key, rank, order)] of the fills chosen among this rank's and its peers'
-    candidates [(point, gap, key)], the number chosen on all ranks) (collective). The rule, the
-    same on every rank count: the largest gaps first (ties by key), none within `separation` of
-    one chosen before (the nearest periodic image's distance in a periodic domain), none with a
-    corner in a pair that merges now (the next pass fills it); `order`, a chosen fill's place
-    among all chosen ones (-1 for a peer's), makes its id. Each rank decides its own with its
-    peers' (parallel.ordered); the home ranks that number them take the gaps, (separation,
-    widest], in equal stretches."""
+def _choose_fills(comm, peers, candidates, wanted, separation, widest, merging=(), domain=None):
+    """([(point, gap, key, rank, order)] of the fills chosen among this rank's candidates
+    [(point, gap, key)] and those its peers sent, the number chosen on all ranks) (collective).
+    The rule, the same on every rank count: the largest gaps first (ties by key), none within
+    `separation` of one chosen before (the nearest periodic image's distance in a periodic
+    domain), none with a corner in a pair that merges now (the next pass fills it); `order`, a
+    chosen fill's place among all chosen ones (-1 for a peer's), makes its id. Each rank decides
+    its own with its peers' (parallel.ordered; wanted[q]: the indices of its own that peer q may
+    need); the home ranks that number them take the gaps, (separation, widest], in equal
+    stretches."""
     own = (np.array([c[0] for c in candidates], dtype=np.float64).reshape(-1, 2),
            np.array([c[1] for c in candidates], dtype=np.float64),
            np.array([c[2] for c in candidates], dtype=np.int64).reshape(-1, 3))
-    theirs = peer_candidates(comm, peers, own)
-    parts = [(comm.rank, own)] + [(q, theirs[q]) for q in peers]
-    points, gaps, keys = (np.concatenate([part[k] for _, part in parts]) for k in range(3))
-    ranks = np.concatenate([np.full(len(part[1]), q, dtype=np.int64) for q, part in parts])
-    index = np.concatenate([np.arange(len(part[1]), dtype=np.int64) for _, part in parts])
+    theirs = peer_candidates(comm, peers, own, wanted)
     n_own = len(own[1])
+    parts = [(comm.rank, own, np.arange(n_own))] + [(q, *theirs[q]) for q in peers]
+    points, gaps, keys = (np.concatenate([part[k] for _, part, _ in parts]) for k in range(3))
+    ranks = np.concatenate([np.full(len(at), q, dtype=np.int64) for q, _, at in parts])
+    index = np.concatenate([np.asarray(at, dtype=np.int64) for _, _, at in parts])
     rounded = np.array([round(float(g), 12) for g in gaps])
     place = np.empty(len(gaps), dtype=np.int64)
     place[np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0], -rounded))] = np.arange(len(gaps))
@@ -267,7 +284,7 @@ def _choose_fills(comm, peers, candidates, separation, widest, merging=(), domai
 
 def _known_from(parts, ranks, index):
     """{peer: (indices among the known candidates, indices at the peer)} of the peers' parts."""
-    return {q: (np.flatnonzero(ranks == q), index[ranks == q]) for q, _ in parts[1:]}
+    return {q: (np.flatnonzero(ranks == q), index[ranks == q]) for q, *_ in parts[1:]}
 
 
 def _close_pairs(points, separation, domain=None):
@@ -309,15 +326,19 @@ def _merge_candidates(x_l, ids_l, fluid_l, n_owned, distance):
     return [(float(d[k]), int(ids_l[a[k]]), int(ids_l[b[k]])) for k in mine], where
 
 
-def _choose_pairs(comm, peers, candidates):
-    """[(low id, high id)] of the pairs chosen among this rank's and its peers' candidates
-    [(distance, low id, high id)] (collective): the closest first (ties by ids), each particle in
-    one pair at most, the same on every rank count (parallel.ordered)."""
-    theirs = peer_candidates(comm, peers, candidates)
-    parts = [(comm.rank, list(candidates))] + [(q, theirs[q]) for q in peers]
-    known = [c for _, part in parts for c in part]
-    ranks = np.array([q for q, part in parts for _ in part], dtype=np.int64)
-    index = np.array([k for _, part in parts for k in range(len(part))], dtype=np.int64)
+def _choose_pairs(comm, peers, candidates, wanted):
+    """[(low id, high id)] of the pairs chosen among this rank's candidates [(distance, low id,
+    high id)] and those its peers sent (wanted[q]: the indices of its own that peer q may need)
+    (collective): the closest first (ties by ids), each particle in one pair at most, the same on
+    every rank count (parallel.ordered)."""
+    own = (np.array([c[0] for c in candidates], dtype=np.float64),
+           np.array([c[1:] for c in candidates], dtype=np.int64).reshape(-1, 2))
+    theirs = peer_candidates(comm, peers, own, wanted)
+    parts = [(comm.rank, own, np.arange(len(candidates)))] + [(q, *theirs[q]) for q in peers]
+    known = [(float(d), int(low), int(high)) for _, (ds, lh), _ in parts
+             for d, (low, high) in zip(ds, lh)]
+    ranks = np.concatenate([np.full(len(at), q, dtype=np.int64) for q, _, at in parts])
+    index = np.concatenate([np.asarray(at, dtype=np.int64) for _, _, at in parts])
     place = {k: n for n, k in enumerate(sorted(range(len(known)), key=lambda k: known[k]))}
     holding = {}  # particle id -> the known pairs that hold it
     for k, (_, low, high) in enumerate(known):

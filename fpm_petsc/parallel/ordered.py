@@ -4,12 +4,12 @@ fills and merges; docs/design-notes.md, "Management decided with the neighbours 
 The greedy rule "take each candidate, in the global order, unless an earlier conflicting one
 was taken" gives one answer whatever the ranks. A candidate's fate hangs only on the earlier
 candidates it conflicts with, and those lie within a known distance, so each rank needs only
-the candidates of the ranks around it (`peers`): it decides its own candidates in rounds, each
-as soon as every earlier one it conflicts with is decided, and tells its peers, until no rank
-has one undecided (the earliest undecided candidate of all is decided in every round, so the
-rounds end). The positions of the chosen ones in the global order (the new particles' ids)
+those of the ranks around it (`peers`) that lie near its box: it decides its own in rounds,
+each as soon as every earlier one it conflicts with is decided, and tells its peers, until no
+rank has one undecided (the earliest undecided candidate of all is decided in every round, so
+the rounds end). The positions of the chosen ones in the global order (the new particles' ids)
 come from home ranks that each sort one stretch of the order, with an exclusive scan of their
-counts. No rank sees more than its own and its peers' candidates.
+counts. No rank sees more than its own candidates and its peers' near its box.
 """
 import numpy as np
 
@@ -20,11 +20,13 @@ from .reductions import global_any, owned_offset
 UNDECIDED, TAKEN, PASSED = 0, 1, -1
 
 
-def peer_candidates(comm, peers, own):
-    """{peer: its candidates} for this rank's `own` ones (any picklable object) sent to each
-    peer (collective among peers: `peers` must be symmetric, as the decomposition's
-    neighbour_ranks are)."""
-    return exchange_with_peers(comm, peers, {q: own for q in peers})
+def peer_candidates(comm, peers, own, wanted):
+    """{peer: (its candidates that this rank may need, their indices at the peer)} (collective
+    among peers: `peers` must be symmetric, as the decomposition's neighbour_ranks are). own: a
+    tuple of row-aligned arrays, this rank's candidates; wanted[q]: the indices of those that
+    peer q may need (the ones near its box), sent to it."""
+    return exchange_with_peers(comm, peers, {q: (tuple(a[wanted[q]] for a in own), wanted[q])
+                                             for q in peers})
 
 
 def decide_in_order(comm, peers, sequence, earlier, blocked, known_from):
