@@ -169,7 +169,7 @@ def choice_seconds(counts, separation=0.042, spacing=0.05):
         candidates = [(rng.uniform(0, side, 2), float(rng.uniform(1, 2)), (i, i + 1, i + 2))
                       for i in range(k)]
         t0 = time.perf_counter()
-        _choose_fills(MPI.COMM_SELF, [], candidates, separation, 2.0)
+        _choose_fills(MPI.COMM_SELF, [], candidates, {}, separation, 2.0)
         timed.append([k, time.perf_counter() - t0])
         print(f"  {k} candidates: {timed[-1][1]:.3f} s", flush=True)
     return {"choose": timed}
