@@ -58,8 +58,8 @@ class LocalView:
     neighbours: Neighbours
     active: np.ndarray
     fluid_l: np.ndarray
-    decomposition: object = None  # the distribution it was built on (for peers)
-    domain: object = None  # the periodic domain, or None
+    decomposition: object  # the distribution it was built on (the ranks' boxes)
+    domain: object  # the periodic domain, or None
     _derived: dict = field(default_factory=dict)  # what is computed once per view (derived)
 
     @classmethod
@@ -97,7 +97,9 @@ class LocalView:
     def near_box(self, points, rank, distance):
         """Which of `points` (n, dim) lie within `distance` of the box of `rank`, under one of
         the periodic image shifts (local)."""
-        box = self.decomposition.boxes(self.domain)[rank]
+        if "boxes" not in self._derived:
+            self._derived["boxes"] = self.decomposition.boxes(self.domain)
+        box = self._derived["boxes"][rank]
         near = np.zeros(len(points), dtype=bool)
         for s in image_shifts(self.domain, self.decomposition.dim):
             moved = np.asarray(points).reshape(-1, self.decomposition.dim) + s

@@ -79,33 +79,40 @@ def test_one_and_all_ranks_make_the_same_particles(comm):
     assert_same_state(comm, sim.state, serial.state, names=("x", "v", "p"), tolerance=1e-12)
 
 
-def _riddled_drop(comm):
-    """The lattice drop with an eighth of its particles taken out (by id, the same on every rank
-    count) and a crowded partner 0.22 spacings from every 13th: many holes and pairs, near one
-    another and across the ranks' boundaries."""
-    sim = Simulation(comm, drop_scene(), quiet=True)
+def _riddled(comm, periodic=False):
+    """The lattice drop (or the periodic box of tests/test_periodic.py) with an eighth of its
+    particles taken out (by id, the same on every rank count) and a crowded partner 0.22
+    spacings from every 13th: many holes and pairs, near one another and across the ranks'
+    boundaries (and the box's seams)."""
+    from test_periodic import _box_scene
+
+    sim = Simulation(comm, _box_scene(0.0, 0.0) if periodic else drop_scene(), quiet=True)
+    spacing = sim.physics.spacing
     state = sim.state
     ids = state["ids"]
     state.arrays = {k: v[(ids * 2654435761) % 8 != 0] for k, v in state.arrays.items()}
     fluid = state["kind"] == FLUID
     crowded = np.flatnonzero(fluid & (state["ids"] % 13 == 5))
     extra = {k: v[crowded] for k, v in state.arrays.items()}
-    extra["x"] = extra["x"] + [0.02, 0.011]
+    extra["x"] = extra["x"] + np.array([0.2, 0.11]) * spacing
+    if periodic:
+        extra["x"] = sim.physics.domain.wrap(extra["x"])
     extra["ids"] = state.next_id + extra["ids"]
     state.arrays = {k: np.concatenate([v, extra[k]]) for k, v in state.arrays.items()}
     state.next_id = 2 * state.next_id
     state.arrays["v"] = np.stack([state["x"][:, 1], -state["x"][:, 0]], axis=1)
-    state.arrays["mass"] = np.where(state["kind"] == FLUID, 0.01, 0.0)
+    state.arrays["mass"] = np.where(state["kind"] == FLUID, spacing ** 2, 0.0)
     sim.stepper.views.forget()
     return sim
 
 
 @pytest.mark.multirank
-def test_a_riddled_cloud_is_managed_alike_on_one_and_all_ranks(comm):
-    """Each rank decides its own candidates with its peers' only (parallel.ordered); the
-    choice, the new particles' ids and every value are the one-rank run's, and a second pass
-    too (the pairs of the first pass's fills)."""
-    sim, serial = _riddled_drop(comm), _riddled_drop(MPI.COMM_SELF)
+@pytest.mark.parametrize("periodic", [False, True])
+def test_a_riddled_cloud_is_managed_alike_on_one_and_all_ranks(comm, periodic):
+    """Each rank decides its own candidates with its peers' near its box only
+    (parallel.ordered); the choice, the new particles' ids and every value are the one-rank
+    run's, and a second pass too (the pairs of the first pass's fills)."""
+    sim, serial = _riddled(comm, periodic), _riddled(MPI.COMM_SELF, periodic)
     for _ in range(2):
         changes, alone = _manage(sim), _manage(serial)
         assert (changes.added, changes.removed) == (alone.added, alone.removed)

@@ -127,7 +127,7 @@ def manage(comm, state, local, settings, physics, walls):
     fills, added = _choose_fills(
         comm, peers, fills, {q: np.flatnonzero(local.near_box(points, q, fill_reach))
                              for q in peers},
-        settings.fill_gap * dx, settings.fill_edge * dx / np.sqrt(3.0), merging, domain)
+        settings.fill_gap * dx, widest_gap(settings) * dx, merging, domain)
 
     arrays = state.arrays
     # each id's first local index: the owned particle where this rank owns it
@@ -165,25 +165,31 @@ def manage(comm, state, local, settings, physics, walls):
     return Changes(added=added, removed=removed)
 
 
+def widest_gap(settings):
+    """In spacings, the largest gap a fill's point can have: it lies within fill_edge / sqrt(3)
+    of each corner of its triangle (the circumradius of an acute triangle is at most its longest
+    edge over sqrt(3); an obtuse one's point is the middle of its longest edge)."""
+    return settings.fill_edge / np.sqrt(3.0)
+
+
 def send_distances(settings):
-    """In spacings, (pairs, fills): how near a rank's box the candidates of another must lie to
-    bear on its own or its particles. A fill's point lies within fill_edge / sqrt(3) of each
-    corner of its triangle (the circumradius of an acute triangle is at most its longest edge
-    over sqrt(3); an obtuse one's point is the middle of its longest edge), so a rank's own
-    fills' points lie within that of its box, and two points conflict within fill_gap; a pair
-    (placed at its owned particle) bears on another through a shared particle (2
-    merge_distance) or on a fill through a merging corner (fill_edge + merge_distance)."""
+    """In spacings, (pairs, fills): how near a rank's box another's candidates must lie to bear
+    on its own or its particles. A rank's fills' points lie within widest_gap of its box; two
+    points conflict within fill_gap, and a fill takes mass from its corners (within widest_gap
+    of its point). A pair, placed at its owned particle, bears on another through a shared
+    particle (2 merge_distance), removes its other particle (merge_distance) and holds back a
+    fill with a merging corner (fill_edge + merge_distance)."""
     t = settings
     return (max(2 * t.merge_distance, t.fill_edge + t.merge_distance) * (1 + 1e-9),
-            (t.fill_edge / np.sqrt(3.0) + t.fill_gap) * (1 + 1e-9))
+            (widest_gap(t) + t.fill_gap) * (1 + 1e-9))
 
 
 def peer_distance(settings):
     """In spacings, how near the boxes of the ranks whose candidates can bear on this rank's
-    come: a pair's owned particle lies in its owner's box, a fill's point within fill_edge /
-    sqrt(3) of it (send_distances)."""
+    come: a pair's owned particle lies in its owner's box, a fill's point within widest_gap of
+    it (send_distances)."""
     pairs, fills = send_distances(settings)
-    return max(pairs, fills + settings.fill_edge / np.sqrt(3.0))
+    return max(pairs, fills + widest_gap(settings))
 
 
 def _merge_into(arrays, a, b, x_l, v_l, p_l, m_l, surface_l):
@@ -241,16 +247,16 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
             for k in np.flatnonzero(hole)]
 
 
-def _choose_fills(comm, peers, candidates, wanted, separation, widest, merging=(), domain=None):
+def _choose_fills(comm, peers, candidates, wanted, separation, widest_gap, merging=(),
+                  domain=None):
     """([(point, gap, key, rank, order)] of the fills chosen among this rank's candidates
     [(point, gap, key)] and those its peers sent, the number chosen on all ranks) (collective).
-    The rule, the same on every rank count: the largest gaps first (ties by key), none within
-    `separation` of one chosen before (the nearest periodic image's distance in a periodic
-    domain), none with a corner in a pair that merges now (the next pass fills it); `order`, a
-    chosen fill's place among all chosen ones (-1 for a peer's), makes its id. Each rank decides
-    its own with its peers' (parallel.ordered; wanted[q]: the indices of its own that peer q may
-    need); the home ranks that number them take the gaps, (separation, widest], in equal
-    stretches."""
+    The rule, the same on every rank count: the largest gaps first (ties by key, then by rank and
+    index), none within `separation` of one chosen before (the nearest periodic image's distance
+    in a periodic domain), none with a corner in a pair that merges now (the next pass fills
+    it); `order`, a chosen fill's place among all chosen ones (-1 for a peer's), makes its id.
+    Each rank decides its own with its peers' (parallel.ordered; wanted[q]: the indices of its
+    own that peer q may need); the gaps lie in (separation, widest_gap]."""
     own = (np.array([c[0] for c in candidates], dtype=np.float64).reshape(-1, 2),
            np.array([c[1] for c in candidates], dtype=np.float64),
            np.array([c[2] for c in candidates], dtype=np.int64).reshape(-1, 3))
@@ -258,33 +264,36 @@ def _choose_fills(comm, peers, candidates, wanted, separation, widest, merging=(
     n_own = len(own[1])
     parts = [(comm.rank, own, np.arange(n_own))] + [(q, *theirs[q]) for q in peers]
     points, gaps, keys = (np.concatenate([part[k] for _, part, _ in parts]) for k in range(3))
-    ranks = np.concatenate([np.full(len(at), q, dtype=np.int64) for q, _, at in parts])
-    index = np.concatenate([np.asarray(at, dtype=np.int64) for _, _, at in parts])
+    ranks, index, received = _provenance(parts)
     rounded = np.array([round(float(g), 12) for g in gaps])
     place = np.empty(len(gaps), dtype=np.int64)
-    place[np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0], -rounded))] = np.arange(len(gaps))
+    place[np.lexsort((index, ranks, keys[:, 2], keys[:, 1], keys[:, 0], -rounded))] = \
+        np.arange(len(gaps))
     close = _close_pairs(points, separation, domain)
     close = np.concatenate([close, close[:, ::-1]])  # (i, j) both ways
     before = close[(close[:, 0] < n_own) & (place[close[:, 1]] < place[close[:, 0]])]
     before = before[np.argsort(before[:, 0], kind="stable")]
     earlier = np.split(before[:, 1], np.searchsorted(before[:, 0], np.arange(1, n_own)))
     blocked = np.isin(keys[:n_own], np.fromiter(merging, np.int64, len(merging))).any(axis=1)
-    known_from = _known_from(parts, ranks, index)
-    status = decide_in_order(comm, peers, np.argsort(place[:n_own]), earlier, blocked, known_from)
+    status = decide_in_order(comm, np.argsort(place[:n_own]), earlier, blocked, wanted, received)
     chosen = np.flatnonzero(status == TAKEN)
     mine = chosen[chosen < n_own]
-    stretch = (widest - rounded[mine]) / (widest - separation)
-    home = np.clip((stretch * comm.size).astype(np.int64), 0, comm.size - 1)
     order, added = positions_in_order(
-        comm, [-rounded[mine], keys[mine, 0], keys[mine, 1], keys[mine, 2]], home)
+        comm, [-rounded[mine], keys[mine, 0], keys[mine, 1], keys[mine, 2]], -widest_gap,
+        -separation)
     orders = dict(zip(mine.tolist(), order.tolist()))
     return [(points[k], float(gaps[k]), tuple(int(i) for i in keys[k]), int(ranks[k]),
              orders.get(int(k), -1)) for k in chosen], added
 
 
-def _known_from(parts, ranks, index):
-    """{peer: (indices among the known candidates, indices at the peer)} of the peers' parts."""
-    return {q: (np.flatnonzero(ranks == q), index[ranks == q]) for q, *_ in parts[1:]}
+def _provenance(parts):
+    """(owner rank, index at the owner, {peer: indices among the known}) of the known
+    candidates, the parts [(rank, arrays, indices at the rank)] concatenated in order."""
+    ranks = np.concatenate([np.full(len(at), q, dtype=np.int64) for q, _, at in parts])
+    index = np.concatenate([np.asarray(at, dtype=np.int64) for _, _, at in parts])
+    ends = np.cumsum([len(at) for _, _, at in parts])
+    received = {q: np.arange(end - len(at), end) for (q, _, at), end in zip(parts[1:], ends[1:])}
+    return ranks, index, received
 
 
 def _close_pairs(points, separation, domain=None):
@@ -337,8 +346,7 @@ def _choose_pairs(comm, peers, candidates, wanted):
     parts = [(comm.rank, own, np.arange(len(candidates)))] + [(q, *theirs[q]) for q in peers]
     known = [(float(d), int(low), int(high)) for _, (ds, lh), _ in parts
              for d, (low, high) in zip(ds, lh)]
-    ranks = np.concatenate([np.full(len(at), q, dtype=np.int64) for q, _, at in parts])
-    index = np.concatenate([np.asarray(at, dtype=np.int64) for _, _, at in parts])
+    _, _, received = _provenance(parts)
     place = {k: n for n, k in enumerate(sorted(range(len(known)), key=lambda k: known[k]))}
     holding = {}  # particle id -> the known pairs that hold it
     for k, (_, low, high) in enumerate(known):
@@ -348,8 +356,8 @@ def _choose_pairs(comm, peers, candidates, wanted):
     earlier = [np.array([j for i in known[k][1:] for j in holding[i] if place[j] < place[k]],
                         dtype=np.int64) for k in range(n_own)]
     sequence = sorted(range(n_own), key=lambda k: place[k])
-    status = decide_in_order(comm, peers, sequence, earlier, np.zeros(n_own, dtype=bool),
-                             _known_from(parts, ranks, index))
+    status = decide_in_order(comm, sequence, earlier, np.zeros(n_own, dtype=bool), wanted,
+                             received)
     return [known[k][1:] for k in np.flatnonzero(status == TAKEN)]
 
 

@@ -115,13 +115,22 @@ class RCB:
         boxes = self.boxes(domain)
         shifts = np.zeros((1, self.dim)) if shifts is None else shifts
         near = np.zeros(self.size, dtype=bool)
-        for s in shifts:
-            mine = boxes[rank] + s
-            gap = np.maximum(0.0, np.maximum(boxes[:, 0] - mine[1], mine[0] - boxes[:, 1]))
+        lower = np.arange(self.size) < rank  # the pair's arithmetic from the lower rank's side,
+        for s in shifts:                     # so that both ranks of a pair find each other
+            gap = np.where(lower[:, None, None], _box_gap(boxes, boxes[rank] + s),
+                           _box_gap(boxes[rank], boxes - s))[:, 0]
             close = np.sqrt((gap ** 2).sum(axis=1)) <= h
             close[rank] &= bool(np.any(s != 0))
             near |= close
         return np.flatnonzero(near)
+
+
+def _box_gap(a, b):
+    """Per axis, the gap between the boxes a and b ([lower, upper], broadcasting over leading
+    axes), 0 where they overlap; shape (..., 1, dim)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return np.maximum(0.0, np.maximum(b[..., 0:1, :] - a[..., 1:2, :],
+                                      a[..., 0:1, :] - b[..., 1:2, :]))
 
 
 def _dim_of(comm, x):
