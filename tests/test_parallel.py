@@ -127,3 +127,30 @@ def test_migrated_particles_come_by_source_rank_then_in_their_order_there(comm):
     kept = ids[destination == comm.rank]
     assert np.array_equal(np.intersect1d(out["ids"], ids), kept)
     assert global_sum(comm, len(out["ids"])) == global_sum(comm, n)
+
+
+def test_neighbour_ranks_name_each_other(comm):
+    """A pair of ranks finds each other or neither (a send without its receive would hang the
+    halo's and management's exchanges): 64 boxes cut at awkward coordinates in a periodic box,
+    at distances equal to the gaps themselves (local: the boxes are given)."""
+    from fpm_petsc.domain import Domain
+
+    class Boxes:
+        dim, size = 2, 64
+        edges = np.cumsum(np.full(8, 0.1 + 0.2 / 3)) * 0.7  # cut points that do not add up
+        lo, hi = np.concatenate([[0.0], edges[:-1]]), edges
+
+        def boxes(self, domain=None):
+            i, j = np.divmod(np.arange(self.size), 8)
+            return np.stack([np.stack([self.lo[i], self.lo[j]], 1),
+                             np.stack([self.hi[i], self.hi[j]], 1)], axis=1)
+
+        neighbour_ranks = RCB.neighbour_ranks
+
+    domain = Domain(periodic=(True, True), lo=(0.0, 0.0), hi=(Boxes.edges[-1],) * 2)
+    boxes, shifts = Boxes(), domain.shifts()
+    for h in (0.0, Boxes.edges[0], Boxes.edges[1] - Boxes.edges[0], 0.25):
+        peers = {r: set(boxes.neighbour_ranks(r, h, shifts, domain).tolist())
+                 for r in range(Boxes.size)}
+        assert all((q in peers[r]) == (r in peers[q]) for r in peers for q in peers), h
+    assert len(peers[0]) > 8  # the last distance reaches past the next boxes
