@@ -20,7 +20,7 @@
 import numpy as np
 
 from ..geometry import FLUID, WALL, nearest_wall, wall_id_starts
-from ..parallel import first_given, global_count
+from ..parallel import first_given, global_any, global_count
 from ..surface import WALL_CONTACT, detect
 from ..wls import NEUMANN
 from .base import Part
@@ -143,9 +143,10 @@ class Walls(Part):
         margin = (hi - lo).max()
         x = state["x"]
         out = (state["kind"] == FLUID) & ((x < lo - margin) | (x > hi + margin)).any(axis=1)
+        if not global_any(self.comm, out.any()):  # every step: one allreduce, no allgather
+            return None
         text = None
         if out.any():
             k = int(np.flatnonzero(out)[0])
             text = f"particle {int(state['ids'][k])} at ({x[k, 0]:.6g}, {x[k, 1]:.6g})"
-        found = first_given(self.comm, text)
-        return f"{found} escaped every wall" if found else None
+        return f"{first_given(self.comm, text)} escaped every wall"
