@@ -13,6 +13,7 @@ from .kernels import get as kernels
 from .kernels.taylor import weight
 from .neighbours import Neighbours, find_neighbours
 from .parallel import Halo
+from .parallel.decomposition import distance_to_box
 
 
 JITTER = 1e-6  # of h: id_jitter's largest displacement
@@ -100,12 +101,9 @@ class LocalView:
         if "boxes" not in self._derived:
             self._derived["boxes"] = self.decomposition.boxes(self.domain)
         box = self._derived["boxes"][rank]
-        near = np.zeros(len(points), dtype=bool)
-        for s in image_shifts(self.domain, self.decomposition.dim):
-            moved = np.asarray(points).reshape(-1, self.decomposition.dim) + s
-            gap = np.maximum(0.0, np.maximum(box[0] - moved, moved - box[1]))
-            near |= np.sqrt((gap ** 2).sum(axis=1)) <= distance
-        return near
+        points = np.asarray(points).reshape(-1, self.decomposition.dim)
+        return np.logical_or.reduce([distance_to_box(points + s, box) <= distance for s in
+                                     image_shifts(self.domain, self.decomposition.dim)])
 
     def deactivate(self, inactive):
         """The owned particles of the mask `inactive` leave the step: out of every neighbour

@@ -125,6 +125,12 @@ class RCB:
         return np.flatnonzero(near)
 
 
+def distance_to_box(x, box):
+    """Euclidean distance of each point x (n, dim) to the box [box[0], box[1]]."""
+    gap = np.maximum(0.0, np.maximum(box[0] - x, x - box[1]))
+    return np.sqrt((gap ** 2).sum(axis=1))
+
+
 def _box_gap(a, b):
     """Per axis, the gap between the boxes a and b ([lower, upper], broadcasting over leading
     axes), 0 where they overlap; shape (..., 1, dim)."""

@@ -13,6 +13,7 @@ from petsc4py import PETSc
 
 from ..domain import image_shifts
 from ..kernels import get as kernels
+from .decomposition import distance_to_box
 from .reductions import owned_offset
 
 _TAG = 7101
@@ -118,18 +119,12 @@ class Halo:
         self._sf.destroy()
 
 
-def _distance_to_box(x, box):
-    """Euclidean distance of each point x (n, dim) to the box [box[0], box[1]]."""
-    gap = np.maximum(0.0, np.maximum(box[0] - x, x - box[1]))
-    return np.sqrt((gap ** 2).sum(axis=1))
-
-
 def _near_box(x, ids, box, h, shifts, own):
     """(positions, ids, indices) of the images x + s within h of the box, for each shift s in
     order (the zero shift left out for the rank's own box)."""
     found = []
     for s in shifts[1:] if own else shifts:
-        near = np.flatnonzero(_distance_to_box(x + s, box) <= h)
+        near = np.flatnonzero(distance_to_box(x + s, box) <= h)
         found.append((x[near] + s, ids[near], near.astype(np.int64)))
     return tuple(np.concatenate([f[k] for f in found]) for k in range(3))
 
