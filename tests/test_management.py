@@ -169,20 +169,31 @@ def test_management_can_be_switched_off(comm, tmp_path):
     assert "management" not in sim.stepper.stage_names()
 
 
-def test_management_keeps_the_mass_and_a_merge_the_momentum(comm):
-    """The fills take their mass from their corners; the merge keeps its pair's mass and
-    momentum (a uniform velocity field: the fill's interpolation is exact for it too)."""
+def test_management_keeps_the_mass_its_centre_and_the_momentum(comm):
+    """A fill takes its mass from its corners in the proportions of its point's barycentric
+    coordinates; a merge keeps its pair's mass, centre of mass and momentum. In a linear
+    velocity field (where the new particle's fit is exact, as the corners' own interpolation
+    is) the pass keeps sum m, sum m x and sum m v to round-off, and only takes kinetic energy
+    (a fill sum_c share_c |v_c - v_new|^2 / 2). Equal shares of the corners' masses moved the
+    mass's centre by M (q - centroid) and the momentum by M A (q - centroid)."""
     from fpm_petsc.parallel import global_sum
 
-    sim = _damaged_drop(comm, velocity=lambda x: np.tile([0.3, -0.7], (len(x), 1)))
-    mass, state = sim.state["mass"], sim.state
-    before = global_sum(comm, mass.sum()), global_sum(comm, mass @ state["v"])
+    field = lambda x: np.stack([0.3 + 2.0 * x[:, 0] - x[:, 1], -0.7 + 1.5 * x[:, 0]], axis=1)
+    sim = _damaged_drop(comm, velocity=field)
+
+    def totals(state):
+        m, x, v = state["mass"], state["x"], state["v"]
+        return (global_sum(comm, m.sum()), global_sum(comm, m @ x), global_sum(comm, m @ v),
+                global_sum(comm, 0.5 * m @ (v * v).sum(axis=1)))
+
+    before = totals(sim.state)
     changes = _manage(sim)
     assert changes.added >= 1 and changes.removed == 1
-    after = global_sum(comm, sim.state["mass"].sum()), global_sum(comm, sim.state["mass"] @
-                                                                  sim.state["v"])
+    after = totals(sim.state)
     assert after[0] == pytest.approx(before[0], rel=1e-12)
-    assert np.allclose(after[1], before[1], rtol=1e-12)
+    assert np.abs(after[1] - before[1]).max() < 1e-14
+    assert np.abs(after[2] - before[2]).max() < 1e-14
+    assert 0 < before[3] - after[3] < 1e-3 * before[3]
     assert global_sum(comm, (sim.state["mass"] <= 0).sum() * 1.0) == 0
 
 
@@ -251,14 +262,14 @@ def test_the_fills_chosen_are_the_sequential_choice(comm, periodic):
     rng = np.random.default_rng(8 + comm.rank)
     domain = Domain(periodic=(True, True), lo=(0.0, 0.0), hi=(1.0, 1.0)) if periodic else None
     mine = [(rng.uniform(0, 1, 2), float(rng.choice([0.5, 0.6, 0.7])),
-             tuple(int(i) for i in sorted(rng.choice(500, 3, replace=False))))
-            for _ in range(150)]
+             tuple(int(i) for i in sorted(rng.choice(500, 3, replace=False))),
+             np.full(3, 1 / 3)) for _ in range(150)]
     merging = {7, 8, 9, 100}
     others = [q for q in range(comm.size) if q != comm.rank]  # the points lie anywhere
     every_one = {q: np.arange(len(mine)) for q in others}
     chosen, added = _choose_fills(comm, others, mine, every_one, 0.08, 0.75, merging, domain)
     every = sorted(((g, k, p, r) for r, part in enumerate(comm.allgather(mine))
-                    for p, g, k in part), key=lambda c: (-round(c[0], 12), c[1]))
+                    for p, g, k, _ in part), key=lambda c: (-round(c[0], 12), c[1]))
     expected = []
     for gap, key, point, rank in every:
         if set(key) & merging:

@@ -10,14 +10,18 @@ The smoothing length stays as the scene gave it, so the cloud is kept at about i
   (and a wall or open boundary line farther than half a spacing, on the fluid side) a fluid
   particle is added, the largest gaps first and none within `fill_gap` dx of another new one
   nor in a triangle with a corner that merges now. Its v and p are the weighted linear
-  least-squares fit of its fluid neighbours within h (the first-order WLS fit); its mass is
-  FILL_SHARE of each corner's, which the corners give up.
+  least-squares fit of its fluid neighbours within h (the first-order WLS fit); its mass M,
+  FILL_SHARE of its corners' together, the corners give in the proportions of the point's
+  barycentric coordinates w_c in their triangle, m_c -= w_c M, so that the mass moved keeps its
+  centre of mass (sum_c w_c x_c = q).
 - *merge*: fluid pairs closer than `merge_distance` dx become one particle with their mass at
   their centre of mass, with the velocity that keeps their momentum and their mean pressure,
   the closest pairs first, each particle in one pair at most.
 
-The total mass stays as it is; a merge keeps the momentum, a fill changes it by how far the
-new particle's interpolated velocity is from its corners'.
+The total mass and its centre stay as they are; a merge keeps the momentum, a fill changes it
+by M (v_fit(q) - sum_c w_c v_c), the fit against the corners' own linear interpolation (second
+order in the spacing in a smooth flow), and the kinetic energy by as little (docs/design-notes.md,
+"Fills that keep the centre of mass").
 
 Each rank proposes the candidates it owns (a triangle belongs to the owner of its lowest-id
 corner, a pair to the owner of its lower id) and decides them with the ranks around it only
@@ -40,7 +44,8 @@ from ..surface import SURFACE_TOLERANCE, beyond_surface
 from ..view import circumcircles
 from .base import Part
 
-FILL_SHARE = 0.25  # of each corner's mass goes to the particle that fills its triangle's hole
+FILL_SHARE = 0.25  # of its corners' mass together goes to the particle that fills a hole
+MAX_GIVEN = 0.5  # the most of its mass a corner gives
 
 
 @dataclass(frozen=True)
@@ -142,16 +147,17 @@ def manage(comm, state, local, settings, physics, walls):
     gone = np.isin(state["ids"], np.array([high for _, high in pairs], dtype=np.int64))
     removed = global_count(comm, gone)
 
-    for fill in fills:  # each corner gives FILL_SHARE of its mass to the new particle
-        for corner in fill[2]:
-            k = local_index.get(corner, -1)
-            if 0 <= k < state.n:
-                arrays["mass"][k] -= FILL_SHARE * m_l[k]
+    for fill in fills:  # the corners give the new particle its mass
+        owned = [0 <= local_index.get(corner, -1) < state.n for corner in fill[2]]
+        if any(owned):  # its other corners are ghosts here, within fill_edge of this one
+            for corner, share, own in zip(fill[2], _mass_shares(fill, m_l, local_index), owned):
+                if own:
+                    arrays["mass"][local_index[corner]] -= share
     mine = sorted((f for f in fills if f[3] == comm.rank), key=lambda f: f[4])
     new_x = np.array([f[0] for f in mine], dtype=np.float64).reshape(-1, 2)
     new_ids = np.array([state.next_id + f[4] for f in mine], dtype=np.int64)
     new_v, new_p = _interpolate(new_x, x_l, fluid_l, v_l, p_l, physics)
-    new_m = np.array([FILL_SHARE * sum(m_l[local_index[c]] for c in f[2]) for f in mine])
+    new_m = np.array([_mass_shares(f, m_l, local_index).sum() for f in mine])
     if domain is not None:  # a hole beside the seam, found among the images
         new_x = domain.wrap(new_x)
     n_new = len(new_x)
@@ -163,6 +169,18 @@ def manage(comm, state, local, settings, physics, walls):
     state.append(extra)
     state.next_id += added
     return Changes(added=added, removed=removed)
+
+
+def _mass_shares(fill, m_l, local_index):
+    """The masses the corners of `fill` give its new particle: FILL_SHARE of theirs together,
+    in the proportions of the point's barycentric coordinates w_c (so that the mass given is
+    centred on the point, sum_c share_c x_c = M q), none more than MAX_GIVEN of its own."""
+    m = np.array([m_l[local_index[c]] for c in fill[2]])
+    total, w = FILL_SHARE * m.sum(), fill[5]
+    over = w * total > MAX_GIVEN * m
+    if over.any():
+        total = (MAX_GIVEN * m[over] / w[over]).min()
+    return w * total
 
 
 def widest_gap(settings):
@@ -206,7 +224,8 @@ def _merge_into(arrays, a, b, x_l, v_l, p_l, m_l, surface_l):
 
 def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owned, settings, dx,
                      walls, domain=None):
-    """[(point, gap, key)] of the holes this rank owns; key: the corner ids, sorted. A point
+    """[(point, gap, key, w)] of the holes this rank owns; key: the corner ids, sorted; w: the
+    point's barycentric coordinates in the triangle, in the key's order. A point
     beyond the tangent line of a free-surface corner, (q - x_s) . n_s > SURFACE_TOLERANCE dx,
     is outside the fluid (the cusps where two drops meet) and is no hole."""
     if fluid_l.sum() < 3 or not len(triangles):
@@ -243,14 +262,28 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
         side, distance, _ = nearest_wall(walls, points, domain)
         hole &= (side < 0) & (distance > 0.5 * dx)
     keys = ids_l[triangles]
-    return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k]))
+    weights = barycentric(points, c)
+    return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k]), weights[k])
             for k in np.flatnonzero(hole)]
+
+
+def barycentric(points, corners):
+    """(t, 3) barycentric coordinates of `points` (t, 2) in their triangles (t, 3, 2): q =
+    sum_c w_c x_c, sum_c w_c = 1 (clipped to [0, 1] against round-off: the points lie in or on
+    their triangles)."""
+    a, b = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    r = points - corners[:, 0]
+    det = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    l1 = (r[:, 0] * b[:, 1] - r[:, 1] * b[:, 0]) / det
+    l2 = (a[:, 0] * r[:, 1] - a[:, 1] * r[:, 0]) / det
+    w = np.clip(np.stack([1 - l1 - l2, l1, l2], axis=1), 0.0, 1.0)
+    return w / w.sum(axis=1, keepdims=True)
 
 
 def _choose_fills(comm, peers, candidates, wanted, separation, widest_gap, merging=(),
                   domain=None):
-    """([(point, gap, key, rank, order)] of the fills chosen among this rank's candidates
-    [(point, gap, key)] and those its peers sent, the number chosen on all ranks) (collective).
+    """([(point, gap, key, rank, order, w)] of the fills chosen among this rank's candidates
+    [(point, gap, key, w)] and those its peers sent, the number chosen on all ranks) (collective).
     The rule, the same on every rank count: the largest gaps first (ties by key, then by rank and
     index), none within `separation` of one chosen before (the nearest periodic image's distance
     in a periodic domain), none with a corner in a pair that merges now (the next pass fills
@@ -259,11 +292,13 @@ def _choose_fills(comm, peers, candidates, wanted, separation, widest_gap, mergi
     own that peer q may need); the gaps lie in (separation, widest_gap]."""
     own = (np.array([c[0] for c in candidates], dtype=np.float64).reshape(-1, 2),
            np.array([c[1] for c in candidates], dtype=np.float64),
-           np.array([c[2] for c in candidates], dtype=np.int64).reshape(-1, 3))
+           np.array([c[2] for c in candidates], dtype=np.int64).reshape(-1, 3),
+           np.array([c[3] for c in candidates], dtype=np.float64).reshape(-1, 3))
     theirs = peer_candidates(comm, peers, own, wanted)
     n_own = len(own[1])
     parts = [(comm.rank, own, np.arange(n_own))] + [(q, *theirs[q]) for q in peers]
-    points, gaps, keys = (np.concatenate([part[k] for _, part, _ in parts]) for k in range(3))
+    points, gaps, keys, weights = (np.concatenate([part[k] for _, part, _ in parts])
+                                   for k in range(4))
     ranks, index, received = _provenance(parts)
     rounded = np.array([round(float(g), 12) for g in gaps])
     place = np.empty(len(gaps), dtype=np.int64)
@@ -283,7 +318,7 @@ def _choose_fills(comm, peers, candidates, wanted, separation, widest_gap, mergi
         -separation)
     orders = dict(zip(mine.tolist(), order.tolist()))
     return [(points[k], float(gaps[k]), tuple(int(i) for i in keys[k]), int(ranks[k]),
-             orders.get(int(k), -1)) for k in chosen], added
+             orders.get(int(k), -1), weights[k]) for k in chosen], added
 
 
 def _provenance(parts):
