@@ -213,9 +213,12 @@ def main(argv=None):
     _init_petsc(rest)
     from mpi4py import MPI
 
+    from .parallel.abort import abort_on_error
+
     commands = {"info": lambda comm, _: info(comm), "run": run, "check": check, "plot": plot,
                 "export": export, "study": study}
-    return commands[args.command](MPI.COMM_WORLD, args)
+    with abort_on_error(MPI.COMM_WORLD):
+        return commands[args.command](MPI.COMM_WORLD, args)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,8 @@ import json
 import os
 from types import MappingProxyType
 
+import pytest
+
 from fpm_petsc.io.checkpoint import read_checkpoint
 from fpm_petsc.scene import parse
 from fpm_petsc.simulation import Simulation
@@ -87,3 +89,40 @@ def test_a_particle_escaping_every_wall_stops_the_run(comm, tmp_path):
     summary = Simulation(comm, parse(text, "fountain.toml"), output=out, quiet=True).run()
     assert "escaped every wall" in summary["end"] and "particle" in summary["end"]
     assert comm.bcast(len(os.listdir(os.path.join(out, "checkpoints"))), root=0) == 1
+
+
+FAULTY = """import sys
+from mpi4py import MPI
+import fpm_petsc.effects.management as management
+from fpm_petsc.cli import main
+
+
+def fails_on_rank_1(comm, *args, **kwargs):  # a bug on one rank only: the other goes on
+    if comm.rank == 1:
+        raise RuntimeError("a bug on rank 1")
+    return real(comm, *args, **kwargs)
+
+
+real, management.manage = management.manage, fails_on_rank_1
+sys.exit(main())
+"""
+
+
+@pytest.mark.serial  # starts mpirun
+def test_an_error_on_one_rank_ends_every_rank(tmp_path):
+    """An exception on rank 1 alone, inside a collective pass (management): without the abort
+    rank 0 waits in the pass's collectives and rank 1 in MPI_Finalize, and the job hangs."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "faulty.py"
+    script.write_text(FAULTY)
+    scene = tmp_path / "drop.toml"
+    scene.write_text(drop_text(name="faulty", end_time=1.0))
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    result = subprocess.run(["mpirun", "-n", "2", "--oversubscribe", sys.executable, str(script),
+                             "run", str(scene), "--output", str(tmp_path / "out"), "--quiet"],
+                            capture_output=True, text=True, timeout=120, env=env)
+    assert result.returncode != 0
+    assert "internal error on rank 1 of 2" in result.stderr
+    assert "RuntimeError: a bug on rank 1" in result.stderr
