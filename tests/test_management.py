@@ -197,6 +197,24 @@ def test_management_keeps_the_mass_its_centre_and_the_momentum(comm):
     assert global_sum(comm, (sim.state["mass"] <= 0).sum() * 1.0) == 0
 
 
+def test_a_fills_mass_comes_from_the_corners_that_have_mass():
+    """The corners give in the barycentric proportions; a wall corner (no mass) gives nothing
+    and the others make up its part; a light corner gives at most MAX_GIVEN of its own."""
+    from fpm_petsc.effects.management import FILL_SHARE, MAX_GIVEN, _mass_shares
+
+    index = {10: 0, 11: 1, 12: 2}
+    fill = (None, None, (10, 11, 12), 0, 0, np.array([0.2, 0.3, 0.5]))
+    shares = _mass_shares(fill, np.array([1.0, 1.0, 1.0]), index)
+    assert np.allclose(shares, FILL_SHARE * 3 * np.array([0.2, 0.3, 0.5]))
+    shares = _mass_shares(fill, np.array([0.0, 1.0, 1.0]), index)  # a wall corner
+    assert shares[0] == 0 and np.allclose(shares[1:], FILL_SHARE * 2 * np.array([0.375, 0.625]))
+    light = np.array([1.0, 1.0, 0.4])
+    shares = _mass_shares(fill, light, index)
+    assert shares[2] == MAX_GIVEN * 0.4 and np.allclose(shares[:2], FILL_SHARE * 2.4 *
+                                                          np.array([0.2, 0.3]))
+    assert (_mass_shares(fill, np.zeros(3), index) == 0).all()  # no mass, none to give
+
+
 def _view_of_a_drop_with_a_hole(comm):
     sim = Simulation(comm, drop_scene(layout="random"), quiet=True)
     state = sim.state

@@ -13,7 +13,8 @@ The smoothing length stays as the scene gave it, so the cloud is kept at about i
   least-squares fit of its fluid neighbours within h (the first-order WLS fit); its mass M,
   FILL_SHARE of its corners' together, the corners give in the proportions of the point's
   barycentric coordinates w_c in their triangle, m_c -= w_c M, so that the mass moved keeps its
-  centre of mass (sum_c w_c x_c = q).
+  centre of mass (sum_c w_c x_c = q; among the corners that have mass, none giving more than
+  MAX_GIVEN of its own: _mass_shares).
 - *merge*: fluid pairs closer than `merge_distance` dx become one particle with their mass at
   their centre of mass, with the velocity that keeps their momentum and their mean pressure,
   the closest pairs first, each particle in one pair at most.
@@ -172,15 +173,16 @@ def manage(comm, state, local, settings, physics, walls):
 
 
 def _mass_shares(fill, m_l, local_index):
-    """The masses the corners of `fill` give its new particle: FILL_SHARE of theirs together,
+    """The masses the corners of `fill` give its new particle: FILL_SHARE of theirs together, M,
     in the proportions of the point's barycentric coordinates w_c (so that the mass given is
-    centred on the point, sum_c share_c x_c = M q), none more than MAX_GIVEN of its own."""
+    centred on the point, sum_c share_c x_c = M q) among the corners that have mass (a wall
+    corner has none: the others' w_c are scaled to sum to 1), and none more than MAX_GIVEN of
+    its own (a light corner gives that much, and the new particle is lighter by the rest)."""
     m = np.array([m_l[local_index[c]] for c in fill[2]])
-    total, w = FILL_SHARE * m.sum(), fill[5]
-    over = w * total > MAX_GIVEN * m
-    if over.any():
-        total = (MAX_GIVEN * m[over] / w[over]).min()
-    return w * total
+    w = np.where(m > 0, fill[5], 0.0)
+    if not w.sum() > 0:  # the point lies on the edge of massless corners
+        return FILL_SHARE * m
+    return np.minimum(w / w.sum() * FILL_SHARE * m.sum(), MAX_GIVEN * m)
 
 
 def widest_gap(settings):
