@@ -1,5 +1,7 @@
 """Particle management: holes are filled, crowded pairs merged, new particles get interpolated
 values, an intact cloud is left alone, and 1 and 2 ranks make the same particles."""
+import os
+
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -11,6 +13,7 @@ from fpm_petsc.simulation import Simulation
 from scenes import drop_scene
 from compare import assert_same_state
 
+CASES = os.path.join(os.path.dirname(__file__), "..", "cases")
 HOLE_CENTRE, HOLE = np.array([0.1, 0.05]), 0.06  # takes out two neighbouring lattice particles
 CROWDED = (0.52, 0.5)  # a particle put 0.2 spacings from the lattice particle at (0.5, 0.5)
 
@@ -213,6 +216,23 @@ def test_a_fills_mass_comes_from_the_corners_that_have_mass():
     assert shares[2] == MAX_GIVEN * 0.4 and np.allclose(shares[:2], FILL_SHARE * 2.4 *
                                                           np.array([0.2, 0.3]))
     assert (_mass_shares(fill, np.zeros(3), index) == 0).all()  # no mass, none to give
+
+
+def test_fills_beside_the_walls_take_mass(comm):
+    """The paper's dam break over its first 20 steps (fills from the first pass on, some with a
+    wall corner): every fluid particle keeps a mass above 5% of the median (the lightest are the
+    tank's corner particles, a quarter cell: 0.24 of it). A rule that let a massless corner cap
+    the whole share gave new particles beside the walls no mass from the first pass on."""
+    from fpm_petsc.scene import load
+
+    sim = Simulation(comm, load(os.path.join(CASES, "dam_break.toml")), quiet=True)
+    first_new = sim.state.next_id
+    for _ in range(20):
+        sim.stepper.step(sim.state, sim.time_step())
+    fluid = sim.state["kind"] == FLUID
+    mass = np.concatenate(comm.allgather(sim.state["mass"][fluid]))
+    assert sim.state.next_id - first_new > 10  # fills happened
+    assert mass.min() > 0.05 * np.median(mass)
 
 
 def _view_of_a_drop_with_a_hole(comm):
