@@ -177,7 +177,7 @@ def test_square_blocks_fly_freely_and_the_impact_only_takes_energy(comm):
     free = d["time"] < 0.14
     assert np.abs(k[free] / k[0] - 1).max() < 1e-6
     assert k.max() <= k[0] * (1 + 1e-9)
-    lost = 1 - k[-1] / k[0]  # measured 0.207
+    lost = 1 - k[-1] / k[0]  # measured 0.249 (2026-12-25)
     assert 0.1 < lost < stability.impulse_share(1.0, 1.0) + 0.02
     assert np.hypot(d["momentum_x"], d["momentum_y"]).max() < 0.01 * 1.0  # one block's is 1
 
@@ -197,7 +197,7 @@ def test_a_block_meets_a_wall_unbraked_and_the_impact_takes_the_theorys_share(co
     d = _rows(Simulation(comm, scene, quiet=True), until=0.6)
     k = d["kinetic_energy"]
     assert np.abs(k[d["time"] < 0.24] / k[0] - 1).max() < 1e-9
-    lost = 1 - np.interp(0.3, d["time"], k) / k[0]  # measured 0.248
+    lost = 1 - np.interp(0.3, d["time"], k) / k[0]  # measured 0.247 (2026-12-25)
     assert stability.impulse_share(1.0, 1.0) - 0.07 < lost < stability.impulse_share(1.0, 1.0)
     assert (d["n_fluid"] == d["n_fluid"][0]).all()
     assert k.max() <= k[0] * (1 + 1e-9)
