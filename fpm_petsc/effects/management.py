@@ -264,9 +264,10 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
         side, distance, _ = nearest_wall(walls, points, domain)
         hole &= (side < 0) & (distance > 0.5 * dx)
     keys = ids_l[triangles]
-    weights = barycentric(points, c)
-    return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k]), weights[k])
-            for k in np.flatnonzero(hole)]
+    hole = np.flatnonzero(hole)
+    weights = barycentric(points[hole], c[hole])
+    return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k]), w)
+            for k, w in zip(hole, weights)]
 
 
 def barycentric(points, corners):

@@ -11,7 +11,7 @@ from contextlib import contextmanager
 
 
 @contextmanager
-def abort_on_error(comm, program="fpm-petsc"):
+def abort_on_error(comm):
     """Run the block; an exception escaping it on one rank prints its traceback with the rank
     and aborts every rank (MPI_Abort, status 1). On one rank the exception propagates as usual;
     SystemExit passes through."""
@@ -20,7 +20,7 @@ def abort_on_error(comm, program="fpm-petsc"):
     except Exception:
         if comm.size == 1:
             raise
-        sys.stderr.write(f"{program}: internal error on rank {comm.rank} of {comm.size}; "
+        sys.stderr.write(f"fpm-petsc: internal error on rank {comm.rank} of {comm.size}; "
                          "aborting every rank:\n")
         traceback.print_exc()
         sys.stderr.flush()
