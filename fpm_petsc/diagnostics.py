@@ -36,7 +36,8 @@ COLUMNS = ("step", "time", "dt", "n_fluid", "n_free_surface", "kinetic_energy", 
            "fallback_rows", "particles_added", "particles_removed", "particles_entered",
            "particles_left", "particles_clamped", "filter_damping", "potential_energy",
            "surface_energy", "dissipated_energy", "total_energy", "divergence_max",
-           "divergence_rms", "wall_seconds", "viscous_work", "volume_corrected", "thin_rows")
+           "divergence_rms", "wall_seconds", "viscous_work", "volume_corrected", "thin_rows",
+           "extrapolating_rows")
 FRONT_NEIGHBOURS = 5  # front_x counts fluid particles with at least this many fluid neighbours
 TANGENT_CONE = 0.5  # cos 60 degrees: surface_length's segments lie this near the tangent
 VOLUME_EDGE = 3.0  # Delaunay triangles with every edge below this many spacings count as fluid

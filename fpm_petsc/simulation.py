@@ -163,6 +163,7 @@ class Simulation:
                    pressure_residual=info.pressure_residual,
                    viscous_iterations=info.viscous_iterations,
                    fallback_rows=info.fallback_rows, thin_rows=info.thin_rows,
+                   extrapolating_rows=info.extrapolating_rows,
                    dissipated_energy=self.dissipated,
                    viscous_work=self.viscous_work,
                    divergence_max=info.divergence_max, divergence_rms=info.divergence_rms,
@@ -244,14 +245,16 @@ class Accuracy:
     """How accurate the run was, without a reference (for summary.json): the largest and the
     mean RMS of the divergence the projection leaves (|div v| dt, a step's relative volume
     error), the largest true residual of the pressure solves, the most fallback stencil rows and
-    thin-fluid Dirichlet rows of a step, the largest share of sum |v|^2 the velocity filter took
+    thin-fluid Dirichlet rows of a step, the most pressure rows that took the fallback row for
+    extrapolating, the largest share of sum |v|^2 the velocity filter took
     in a step, the largest share of the fluid particles on the free surface."""
 
     def __init__(self):
         self.steps = 0
         self.values = {"divergence_max": 0.0, "divergence_rms_mean": 0.0,
                        "pressure_residual_max": 0.0, "fallback_rows_max": 0,
-                       "thin_rows_max": 0, "filter_damping_max": 0.0,
+                       "thin_rows_max": 0, "extrapolating_rows_max": 0,
+                       "filter_damping_max": 0.0,
                        "surface_share_max": 0.0}
 
     def update(self, row):
@@ -262,6 +265,7 @@ class Accuracy:
         v["pressure_residual_max"] = max(v["pressure_residual_max"], row["pressure_residual"])
         v["fallback_rows_max"] = max(v["fallback_rows_max"], row["fallback_rows"])
         v["thin_rows_max"] = max(v["thin_rows_max"], row["thin_rows"])
+        v["extrapolating_rows_max"] = max(v["extrapolating_rows_max"], row["extrapolating_rows"])
         v["filter_damping_max"] = max(v["filter_damping_max"], row["filter_damping"])
         v["surface_share_max"] = max(v["surface_share_max"],
                                      row["n_free_surface"] / max(row["n_fluid"], 1))

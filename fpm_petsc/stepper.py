@@ -20,8 +20,8 @@ from .diagnostics import VOLUME_EDGE
 from .geometry import FLUID
 from .kernels.taylor import linear_fits, value_weights
 from .neighbours import row_entries
-from .parallel import (RCB, first_given, global_count, global_max, global_sum, migrate,
-                       needs_rebalance)
+from .parallel import (RCB, first_given, global_count, global_counts, global_max, global_sum,
+                       migrate, needs_rebalance)
 from .pressure import PoissonSystem
 from .view import LocalView
 from .wls import (DIRICHLET, INTERIOR, DegenerateStencilError, derivative_stencils,
@@ -34,6 +34,13 @@ PHASES = ("before_move", "move", "after_move", "distribute", "neighbours", "shap
 # gradient, no Laplacian) is refused: the paper's and the hard cases start at 4% at most, a
 # filament two particles thick at 100% (docs/stability.md, "Degenerate clouds").
 MAX_START_FALLBACK_SHARE = 0.25
+# A pressure row whose coefficients sum to more than this in magnitude (sum_j |C_ij|; the
+# bulk's rows 1.00, the 99.9th percentile of the metre-scale dam break's 1.07) extrapolates
+# from a one-sided or sparse neighbourhood and takes the robust fallback row
+# (_interpolation_rows): such rows beside the floor under the splash gave their particles
+# -5e4 to -6e5 Pa and kicks to 24-160 m/s (docs/design-notes.md, "Pressure rows that
+# extrapolate").
+MAX_COUPLING_SUM = 1.5
 OWN_STAGES = ("move", "distribute", "neighbours", "stencils", "pressure", "correction")
 
 
@@ -58,6 +65,7 @@ class StepInfo:
     n_free_surface: int = 0
     fallback_rows: int = 0
     thin_rows: int = 0  # fluid too thin to hold a pressure: Dirichlet rows off the surface
+    extrapolating_rows: int = 0  # pressure rows given the fallback for sum |C_ij| alone
     particles_added: int = 0  # by management (fills)
     particles_removed: int = 0  # by management (merges)
     particles_entered: int = 0  # through inflow boundaries
@@ -190,7 +198,7 @@ class Stepper:
         if release:
             ops.release_laplacian()
         with self.timers("pressure"):
-            p, solve = self._pressure(flow)
+            p, solve, info.extrapolating_rows = self._pressure(flow)
         with self.timers("correction"):
             grad_p = ops.grad(view.extend(p))
             v = flow.v_star - dt / self.physics.rho * grad_p
@@ -272,7 +280,10 @@ class Stepper:
         dp/dn = (rho / dt) (v* - v_b) . n = rho a . n (a the body force), Dirichlet rows with
         their values (p0 by default); the rows of inactive particles are decoupled identity
         rows. Without a Dirichlet row among the active ones (a periodic box without free
-        surface) the pressure is pinned: mean zero over the active rows (collective)."""
+        surface) the pressure is pinned: mean zero over the active rows. Rows whose stencil is
+        weak or whose fit extrapolates (coupling_sum above MAX_COUPLING_SUM) take the robust
+        fallback row. Returns (p, SolveInfo, how many rows took it for extrapolating alone)
+        (collective)."""
         ph, state, view = self.physics, flow.state, flow.view
         v_div_l = flow.divergence_velocity_l()
         conditions = PressureConditions.interior(state.n, ph.p0)
@@ -281,10 +292,12 @@ class Stepper:
         source = ph.rho / flow.dt * flow.ops.div(v_div_l)
         rows = poisson_rows(view.x, view.neighbours, ph.h, conditions.row_kind, state["normal"],
                             alpha=ph.alpha)
-        weak = (flow.ops.min_eig < ph.fallback_eigenvalue) & (conditions.row_kind != DIRICHLET)
-        _interpolation_rows(rows, view, np.flatnonzero(weak), ph)
+        held = conditions.row_kind != DIRICHLET
+        weak_stencil = (flow.ops.min_eig < ph.fallback_eigenvalue) & held
+        extrapolating = (rows.coupling_sum > MAX_COUPLING_SUM) & held & ~weak_stencil
+        _interpolation_rows(rows, view, np.flatnonzero(weak_stencil | extrapolating), ph)
         rhs = rows.rhs(source, ph.rho * flow.normal_acceleration, conditions.dirichlet)
-        fixed = global_count(self.comm, (conditions.row_kind == DIRICHLET) & view.active)
+        fixed, extrapolated = global_counts(self.comm, [~held & view.active, extrapolating])
         system = PoissonSystem(coupling=rows.coupling, rhs=rhs, halo=view.halo,
                                floating=None if fixed else view.active.copy())
         self.solver.prepare(system)
@@ -292,7 +305,7 @@ class Stepper:
         self._expansion(flow, system, rows)
         self.solver.release()
         p[conditions.exact] = conditions.dirichlet[conditions.exact]
-        return p, solve
+        return p, solve, extrapolated
 
     def _expansion(self, flow, system, rows):
         """Where a part asks the fluid to dilate by the share c of its volume (the volume

@@ -158,6 +158,10 @@ class PoissonRows:
     c_neu: np.ndarray
     row_kind: np.ndarray
     h: float
+    # sum_j |C_ij| of each row as fitted: 1 where p_i is a weighted mean of its neighbours'
+    # values (all C_ij >= 0, as the bulk's rows are to within a few percent), more where the fit
+    # extrapolates with coefficients of both signs
+    coupling_sum: np.ndarray = None
 
     def rhs(self, f, g, dirichlet):
         """d of (I - C) p = d for the source f, the Neumann data g and the Dirichlet values."""
@@ -175,11 +179,12 @@ def poisson_rows(x_local, neighbours, h, row_kind, normal, alpha=DEFAULT_ALPHA, 
     row_kind = np.asarray(row_kind, dtype=np.int8)
     if weights is None:
         weights = neighbours.weights(x_local, h, alpha, backend)
-    coef, c_lap, c_neu = kernels(backend).wls_poisson(
+    coef, c_lap, c_neu, c_abs = kernels(backend).wls_poisson(
         x_local, neighbours.ptr, neighbours.idx, n, float(h), float(alpha), normal, row_kind,
         weights=weights)
     coupling = sp.csr_matrix((coef, neighbours.idx, neighbours.ptr), shape=(n, len(x_local)))
-    return PoissonRows(coupling=coupling, c_lap=c_lap, c_neu=c_neu, row_kind=row_kind, h=float(h))
+    return PoissonRows(coupling=coupling, c_lap=c_lap, c_neu=c_neu, row_kind=row_kind, h=float(h),
+                       coupling_sum=c_abs)
 
 
 def fit_values(x_local, neighbours, h, alpha=DEFAULT_ALPHA, rows=None, among=None,

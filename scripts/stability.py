@@ -431,10 +431,11 @@ def rest_checks(scene, d, snaps, summary, directory):
 
 def fallbacks(d, summary):
     """The fallbacks that fired, totals and the most in one step: linear-fallback stencil rows,
-    thin-fluid Dirichlet rows, particles clamped at walls, holes filled, pairs merged; the
-    filter's largest and mean share of sum |v|^2."""
+    thin-fluid Dirichlet rows, pressure rows that extrapolated, particles clamped at walls,
+    holes filled, pairs merged; the filter's largest and mean share of sum |v|^2."""
     out = {}
     for column, label in (("fallback_rows", "fallback rows"), ("thin_rows", "thin rows"),
+                          ("extrapolating_rows", "extrapolating rows"),
                           ("particles_clamped", "clamped"), ("particles_added", "filled"),
                           ("particles_removed", "merged")):
         if column in d:  # a run of the code before the column

@@ -44,7 +44,7 @@ cdef extern from "fpm_kernels.h":
     int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                         const int32_t *idx, const double *weights, double h, double alpha,
                         const double *normal, const int8_t *row_kind, double *coef,
-                        double *c_lap, double *c_neu) nogil
+                        double *c_lap, double *c_neu, double *c_abs) nogil
     int fpm_global_csr(int64_t n_rows, const int64_t *ptr, const int32_t *idx,
                        const double *coef, const int64_t *local_to_global, int64_t row_offset,
                        int32_t *out_ptr, int32_t *out_cols, double *out_vals) nogil
@@ -318,8 +318,8 @@ def operator_pattern(ptr, idx, Py_ssize_t n_rows):
 
 def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, normal, row_kind,
                 weights=None):
-    """(coef, c_lap, c_neu): the WLS Poisson rows, p_i = sum coef p_j + c_lap h^2 f
-    + c_neu h g."""
+    """(coef, c_lap, c_neu, c_abs): the WLS Poisson rows, p_i = sum coef p_j + c_lap h^2 f
+    + c_neu h g, and each row's sum of |coef|."""
     cdef double[:, ::1] x = _points(points)
     ptr, idx = _csr(ptr, idx, n_rows, x.shape[0])
     cdef const double *given = _given(weights, idx.shape[0])
@@ -329,8 +329,9 @@ def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, nor
     coef = np.zeros(idx.shape[0], dtype=np.float64)
     c_lap = np.zeros(n_rows, dtype=np.float64)
     c_neu = np.zeros(n_rows, dtype=np.float64)
+    c_abs = np.zeros(n_rows, dtype=np.float64)
     if idx.shape[0] == 0:
-        return coef, c_lap, c_neu
+        return coef, c_lap, c_neu, c_abs
     cdef int64_t[::1] p = ptr
     cdef int32_t[::1] j = idx
     cdef double[:, ::1] nrm = normal_a
@@ -338,12 +339,13 @@ def wls_poisson(points, ptr, idx, Py_ssize_t n_rows, double h, double alpha, nor
     cdef double[::1] c = coef
     cdef double[::1] cl = c_lap
     cdef double[::1] cn = c_neu
+    cdef double[::1] ca = c_abs
     cdef int err
     with nogil:
         err = fpm_wls_poisson(dim, n_rows, &x[0, 0], &p[0], &j[0], given, h, alpha, &nrm[0, 0],
-                              &kind[0], &c[0], &cl[0], &cn[0])
+                              &kind[0], &c[0], &cl[0], &cn[0], &ca[0])
     _check(err)
-    return coef, c_lap, c_neu
+    return coef, c_lap, c_neu, c_abs
 
 
 def free_surface(points, rows, ptr, idx, role, normal, double radius, double wall_margin=0.0):

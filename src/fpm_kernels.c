@@ -632,7 +632,7 @@ void fpm_row_of(int64_t n_rows, const int64_t *ptr, int32_t *rows) {
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                     const fpm_index *idx, const double *weights, double h, double alpha,
                     const double *normal, const int8_t *row_kind, double *coef, double *c_lap,
-                    double *c_neu) {
+                    double *c_neu, double *c_abs) {
     if (dim != 2 && dim != 3) return FPM_ERR_DIM;
     const int nu = dim == 2 ? 6 : 10; /* value + derivatives */
     const double inv_h = 1.0 / h;
@@ -641,6 +641,7 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
         const int64_t k0 = ptr[i], nk = ptr[i + 1] - ptr[i];
         c_lap[i] = 0.0;
         c_neu[i] = 0.0;
+        c_abs[i] = 0.0;
         if (row_kind[i] == 2) {
             for (int64_t k = 0; k < nk; ++k) coef[k0 + k] = 0.0;
             continue;
@@ -688,6 +689,9 @@ int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr
             const double z = inv[q], *wm = s.wm + q * s.cap;
             for (int64_t k = 0; k < nk; ++k) c[k] += z * wm[k];
         }
+        double total = 0.0;
+        for (int64_t k = 0; k < nk; ++k) total += fabs(c[k]);
+        c_abs[i] = total;
     }
     scratch_free(&s);
     return FPM_OK;

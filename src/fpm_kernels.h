@@ -97,11 +97,12 @@ void fpm_row_of(int64_t n_rows, const int64_t *ptr, int32_t *rows);
  * (weight 1). The fitted centre value is p_i = sum_k coef[k] p_j + c_lap[i] h^2 f_i
  * + c_neu[i] h g_i. Rows with row_kind == 2 (Dirichlet) are skipped (left as zero); rows with
  * row_kind == 3 have no constraint row: coef is then the plain quadratic fit's centre value
- * from the neighbours alone (c_lap = c_neu = 0). */
+ * from the neighbours alone (c_lap = c_neu = 0). c_abs[i] = sum_k |coef[k]| of row i (0 on the
+ * skipped rows). */
 int fpm_wls_poisson(int dim, int64_t n_rows, const double *x, const int64_t *ptr,
                     const fpm_index *idx, const double *weights, double h, double alpha,
                     const double *normal, const int8_t *row_kind, double *coef, double *c_lap,
-                    double *c_neu);
+                    double *c_neu, double *c_abs);
 
 /* One Gauss-Seidel (SOR) sweep of p = C p + d over the rows in order: each row takes the newest
  * values, p_i += omega (sum_k coef[k] p[idx[k]] + rhs[i] - p_i) for k in ptr[i]..ptr[i+1]

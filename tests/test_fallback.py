@@ -1,14 +1,15 @@
 """The robust fallback of the pressure rows: a particle whose neighbourhood is too weak for the
-second-order fit (the splash of a thin jet) gets an interpolation row, the weighted linear fit
-of its neighbours' pressures, instead of a row that extrapolates wildly."""
+second-order fit (the splash of a thin jet), or whose row extrapolates (its coefficients' sum of
+magnitudes above MAX_COUPLING_SUM), gets an interpolation row, the weighted linear fit of its
+neighbours' pressures, instead of a row that extrapolates wildly."""
 from types import SimpleNamespace
 
 import numpy as np
 
 from fpm_petsc.neighbours import find_neighbours
 from fpm_petsc.physics import Physics
-from fpm_petsc.stepper import _interpolation_rows
-from fpm_petsc.wls import INTERIOR, derivative_stencils, poisson_rows
+from fpm_petsc.stepper import MAX_COUPLING_SUM, _interpolation_rows
+from fpm_petsc.wls import DIRICHLET, FIT, INTERIOR, NEUMANN, derivative_stencils, poisson_rows
 
 PHYSICS = Physics(rho=1.0, p0=0.0, h=2.5, spacing=1.0, alpha=6.0, fallback_eigenvalue=2e-4)
 
@@ -66,3 +67,40 @@ def test_the_filter_s_fit_is_held_within_its_neighbours_range():
     exact = fit @ quadratic
     np.testing.assert_allclose(exact, quadratic[:1], atol=1e-8)
     np.testing.assert_array_equal(bounded(exact, quadratic, view), exact)
+
+
+def _beside_the_floor():
+    """A fluid particle a quarter spacing above the floor under the splash of the metre-scale
+    dam break (dam_water_h25_every6, t = 0.338, h = 2.5 spacings; offsets in spacings): two floor
+    particles behind it, one bulk and three surface particles about it. Its moment matrix passes
+    the fallback threshold; its Poisson row took -4.7e4 Pa and kicked it to 24 m/s."""
+    others = np.array([[-2.40, -0.25], [-0.30, 0.37], [-0.85, 1.78], [-1.40, -0.25],
+                       [-1.53, 0.81], [1.38, 0.16]])
+    return np.concatenate([[[0.0, 0.0]], others])
+
+
+def test_a_row_that_extrapolates_from_a_sound_moment_matrix_is_found():
+    x = _beside_the_floor()
+    nbrs = find_neighbours(x, 1, PHYSICS.h)
+    ops = derivative_stencils(x, nbrs, PHYSICS.h, eig_floor=-1.0)
+    assert ops.min_eig[0] >= PHYSICS.fallback_eigenvalue  # not weak by the stencils' measure
+    rows = poisson_rows(x, nbrs, PHYSICS.h, np.array([INTERIOR], dtype=np.int8), np.zeros((1, 2)))
+    assert rows.coupling_sum[0] > MAX_COUPLING_SUM  # coefficients of both signs
+    bulk = np.array([[i, j] for i in range(-3, 4) for j in range(-3, 4)], dtype=float) * 0.9
+    bulk = bulk[np.argsort(np.hypot(*bulk.T))]  # the particle at the origin first
+    bulk_rows = poisson_rows(bulk, find_neighbours(bulk, 1, PHYSICS.h), PHYSICS.h,
+                             np.array([INTERIOR], dtype=np.int8), np.zeros((1, 2)))
+    assert abs(bulk_rows.coupling_sum[0] - 1.0) < 0.05  # a weighted mean in the bulk
+
+
+def test_coupling_sums_are_the_fitted_rows_absolute_sums():
+    x = _thin_jet()
+    x = np.concatenate([x, x[1:] + [3.0, 0.5], _beside_the_floor() + [-4.0, 2.0]])
+    nbrs = find_neighbours(x, len(x), PHYSICS.h)
+    kind = np.array([INTERIOR, NEUMANN, DIRICHLET, FIT], dtype=np.int8)[np.arange(len(x)) % 4]
+    normal = np.tile([[0.0, 1.0]], (len(x), 1))
+    for backend in ("compiled", "numpy"):
+        rows = poisson_rows(x, nbrs, PHYSICS.h, kind, normal, backend=backend)
+        want = np.abs(rows.coupling.toarray()).sum(axis=1)
+        np.testing.assert_allclose(rows.coupling_sum, want, rtol=1e-14, atol=0)
+        assert np.all(rows.coupling_sum[kind == DIRICHLET] == 0) and want.max() > 1.5

@@ -143,7 +143,7 @@ def operator_pattern(ptr, idx, n_rows):
 
 
 def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind, weights=None):
-    """(coef, c_lap, c_neu): the fitted centre value p_i = sum coef p_j + c_lap h^2 f + c_neu h g
+    """(coef, c_lap, c_neu, c_abs): the fitted centre value p_i = sum coef p_j + c_lap h^2 f + c_neu h g
     from the neighbours' Taylor rows and the Laplacian (and, on kind 1, Neumann) constraint rows
     (none on kind 3: the plain fit; nothing on kind 2). Given `weights` (one per entry) replace
     the computed ones (wls.fit_values zeroes some)."""
@@ -153,6 +153,7 @@ def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind, weights=No
     coef = np.zeros(len(idx))
     c_lap = np.zeros(n_rows)
     c_neu = np.zeros(n_rows)
+    c_abs = np.zeros(n_rows)
     lap_row = np.zeros(nu)
     lap_row[[3, 5] if dim == 2 else [4, 7, 9]] = 1.0
     normal = np.asarray(normal, dtype=np.float64).reshape(n_rows, dim)
@@ -173,7 +174,8 @@ def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind, weights=No
         coef[rows] = w * (m @ inv[0])
         c_lap[i] = inv[0] @ lap
         c_neu[i] = inv[0] @ neu
-    return coef, c_lap, c_neu
+        c_abs[i] = np.abs(coef[rows]).sum()
+    return coef, c_lap, c_neu, c_abs
 
 
 def free_surface(points, rows, ptr, idx, role, normal, radius, wall_margin=0.0):

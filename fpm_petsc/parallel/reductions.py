@@ -30,6 +30,13 @@ def global_count(comm, count):
     return int(comm.allreduce(count, op=MPI.SUM))
 
 
+def global_counts(comm, counts):
+    """Sums over ranks of several integer counts (numbers, or boolean masks' True entries), in
+    one reduction."""
+    local = [int(np.count_nonzero(c)) if np.ndim(c) else int(c) for c in counts]
+    return [int(total) for total in comm.allreduce(np.array(local, dtype=np.int64), op=MPI.SUM)]
+
+
 def global_max(comm, values, empty=-np.inf):
     """Largest element over all ranks; `empty` where no rank has any."""
     return float(global_maxima(comm, [values], empty)[0])
