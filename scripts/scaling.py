@@ -159,15 +159,15 @@ def choice_seconds(counts, separation=0.042, spacing=0.05):
     import numpy as np
     from mpi4py import MPI
 
-    from fpm_petsc.effects.management import _choose_fills
+    from fpm_petsc.effects.management import Hole, _choose_fills
 
     timed = []
     for k in counts:
         k = int(k)
         rng = np.random.default_rng(1)
         side = math.sqrt(k) * spacing
-        candidates = [(rng.uniform(0, side, 2), float(rng.uniform(1, 2)), (i, i + 1, i + 2),
-                       np.full(3, 1 / 3)) for i in range(k)]
+        candidates = [Hole(rng.uniform(0, side, 2), float(rng.uniform(1, 2)), (i, i + 1, i + 2),
+                           np.full(3, 1 / 3)) for i in range(k)]
         t0 = time.perf_counter()
         _choose_fills(MPI.COMM_SELF, [], candidates, {}, separation, 2.0)
         timed.append([k, time.perf_counter() - t0])

@@ -31,6 +31,7 @@ ranks add and remove the same particles with the same new permanent ids (state.n
 onwards: a new particle's id is its place among all new ones in the order of the choice).
 """
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -47,6 +48,29 @@ from .base import Part
 
 FILL_SHARE = 0.25  # of its corners' mass together goes to the particle that fills a hole
 MAX_GIVEN = 0.5  # the most of its mass a corner gives
+
+
+class Hole(NamedTuple):
+    """A hole this rank found: where its particle goes, its gap (the distance to the nearest
+    particle), its triangle's corner ids in increasing order and the point's barycentric
+    coordinates in that order."""
+
+    point: np.ndarray
+    gap: float
+    corners: tuple
+    weights: np.ndarray
+
+
+class Fill(NamedTuple):
+    """A hole chosen to be filled: the Hole's fields, the rank that found it (it makes the new
+    particle), and the new particle's place among all chosen fills (its id; -1 for a peer's)."""
+
+    point: np.ndarray
+    gap: float
+    corners: tuple
+    rank: int
+    order: int
+    weights: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -129,7 +153,7 @@ def manage(comm, state, local, settings, physics, walls):
     large = local.large_triangles(settings.fill_gap * dx)
     fills = _fill_candidates(x_l, large, ids_l, fluid_l, surface_l, normal_l, state.n, settings,
                              dx, walls, domain)
-    points = np.array([f[0] for f in fills], dtype=np.float64).reshape(-1, x_l.shape[1])
+    points = np.array([f.point for f in fills], dtype=np.float64).reshape(-1, x_l.shape[1])
     fills, added = _choose_fills(
         comm, peers, fills, {q: np.flatnonzero(local.near_box(points, q, fill_reach))
                              for q in peers},
@@ -148,17 +172,23 @@ def manage(comm, state, local, settings, physics, walls):
     gone = np.isin(state["ids"], np.array([high for _, high in pairs], dtype=np.int64))
     removed = global_count(comm, gone)
 
+    new_mass = {}  # order -> the mass of this rank's new particles
     for fill in fills:  # the corners give the new particle its mass
-        owned = [0 <= local_index.get(corner, -1) < state.n for corner in fill[2]]
-        if any(owned):  # its other corners are ghosts here, within fill_edge of this one
-            for corner, share, own in zip(fill[2], _mass_shares(fill, m_l, local_index), owned):
-                if own:
-                    arrays["mass"][local_index[corner]] -= share
-    mine = sorted((f for f in fills if f[3] == comm.rank), key=lambda f: f[4])
-    new_x = np.array([f[0] for f in mine], dtype=np.float64).reshape(-1, 2)
-    new_ids = np.array([state.next_id + f[4] for f in mine], dtype=np.int64)
+        owned = [0 <= local_index.get(corner, -1) < state.n for corner in fill.corners]
+        if not any(owned) and fill.rank != comm.rank:
+            continue  # neither a corner nor the fill is this rank's
+        # the fill's other corners are local here: within fill_edge of an owned one
+        shares = _mass_shares(fill, m_l, local_index)
+        for corner, share, own in zip(fill.corners, shares, owned):
+            if own:
+                arrays["mass"][local_index[corner]] -= share
+        if fill.rank == comm.rank:
+            new_mass[fill.order] = shares.sum()
+    mine = sorted((f for f in fills if f.rank == comm.rank), key=lambda f: f.order)
+    new_x = np.array([f.point for f in mine], dtype=np.float64).reshape(-1, 2)
+    new_ids = np.array([state.next_id + f.order for f in mine], dtype=np.int64)
     new_v, new_p = _interpolate(new_x, x_l, fluid_l, v_l, p_l, physics)
-    new_m = np.array([_mass_shares(f, m_l, local_index).sum() for f in mine])
+    new_m = np.array([new_mass[f.order] for f in mine])
     if domain is not None:  # a hole beside the seam, found among the images
         new_x = domain.wrap(new_x)
     n_new = len(new_x)
@@ -178,8 +208,8 @@ def _mass_shares(fill, m_l, local_index):
     centred on the point, sum_c share_c x_c = M q) among the corners that have mass (a wall
     corner has none: the others' w_c are scaled to sum to 1), and none more than MAX_GIVEN of
     its own (a light corner gives that much, and the new particle is lighter by the rest)."""
-    m = np.array([m_l[local_index[c]] for c in fill[2]])
-    w = np.where(m > 0, fill[5], 0.0)
+    m = np.array([m_l[local_index[c]] for c in fill.corners])
+    w = np.where(m > 0, fill.weights, 0.0)
     if not w.sum() > 0:  # the point lies on the edge of massless corners
         return FILL_SHARE * m
     return np.minimum(w / w.sum() * FILL_SHARE * m.sum(), MAX_GIVEN * m)
@@ -226,8 +256,7 @@ def _merge_into(arrays, a, b, x_l, v_l, p_l, m_l, surface_l):
 
 def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owned, settings, dx,
                      walls, domain=None):
-    """[(point, gap, key, w)] of the holes this rank owns; key: the corner ids, sorted; w: the
-    point's barycentric coordinates in the triangle, in the key's order. A point
+    """The Holes this rank owns. A point
     beyond the tangent line of a free-surface corner, (q - x_s) . n_s > SURFACE_TOLERANCE dx,
     is outside the fluid (the cusps where two drops meet) and is no hole."""
     if fluid_l.sum() < 3 or not len(triangles):
@@ -266,7 +295,7 @@ def _fill_candidates(x_l, triangles, ids_l, fluid_l, surface_l, normal_l, n_owne
     keys = ids_l[triangles]
     hole = np.flatnonzero(hole)
     weights = barycentric(points[hole], c[hole])
-    return [(points[k], float(gap[k]), tuple(int(i) for i in keys[k]), w)
+    return [Hole(points[k], float(gap[k]), tuple(int(i) for i in keys[k]), w)
             for k, w in zip(hole, weights)]
 
 
@@ -285,18 +314,18 @@ def barycentric(points, corners):
 
 def _choose_fills(comm, peers, candidates, wanted, separation, widest_gap, merging=(),
                   domain=None):
-    """([(point, gap, key, rank, order, w)] of the fills chosen among this rank's candidates
-    [(point, gap, key, w)] and those its peers sent, the number chosen on all ranks) (collective).
+    """(the Fills chosen among this rank's candidate Holes and those its peers sent, the number
+    chosen on all ranks) (collective).
     The rule, the same on every rank count: the largest gaps first (ties by key, then by rank and
     index), none within `separation` of one chosen before (the nearest periodic image's distance
     in a periodic domain), none with a corner in a pair that merges now (the next pass fills
     it); `order`, a chosen fill's place among all chosen ones (-1 for a peer's), makes its id.
     Each rank decides its own with its peers' (parallel.ordered; wanted[q]: the indices of its
     own that peer q may need); the gaps lie in (separation, widest_gap]."""
-    own = (np.array([c[0] for c in candidates], dtype=np.float64).reshape(-1, 2),
-           np.array([c[1] for c in candidates], dtype=np.float64),
-           np.array([c[2] for c in candidates], dtype=np.int64).reshape(-1, 3),
-           np.array([c[3] for c in candidates], dtype=np.float64).reshape(-1, 3))
+    own = (np.array([c.point for c in candidates], dtype=np.float64).reshape(-1, 2),
+           np.array([c.gap for c in candidates], dtype=np.float64),
+           np.array([c.corners for c in candidates], dtype=np.int64).reshape(-1, 3),
+           np.array([c.weights for c in candidates], dtype=np.float64).reshape(-1, 3))
     theirs = peer_candidates(comm, peers, own, wanted)
     n_own = len(own[1])
     parts = [(comm.rank, own, np.arange(n_own))] + [(q, *theirs[q]) for q in peers]
@@ -320,8 +349,8 @@ def _choose_fills(comm, peers, candidates, wanted, separation, widest_gap, mergi
         comm, [-rounded[mine], keys[mine, 0], keys[mine, 1], keys[mine, 2]], -widest_gap,
         -separation)
     orders = dict(zip(mine.tolist(), order.tolist()))
-    return [(points[k], float(gaps[k]), tuple(int(i) for i in keys[k]), int(ranks[k]),
-             orders.get(int(k), -1), weights[k]) for k in chosen], added
+    return [Fill(points[k], float(gaps[k]), tuple(int(i) for i in keys[k]), int(ranks[k]),
+                 orders.get(int(k), -1), weights[k]) for k in chosen], added
 
 
 def _provenance(parts):
