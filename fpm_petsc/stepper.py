@@ -35,7 +35,7 @@ PHASES = ("before_move", "move", "after_move", "distribute", "neighbours", "shap
 # filament two particles thick at 100% (docs/stability.md, "Degenerate clouds").
 MAX_START_FALLBACK_SHARE = 0.25
 # A pressure row whose coefficients sum to more than this in magnitude (sum_j |C_ij|; the
-# bulk's rows 1.00, the 99.9th percentile of the metre-scale dam break's 1.07) extrapolates
+# fluid's rows: median 1.000, 99.9th percentile 1.01-1.10 in the dam breaks) extrapolates
 # from a one-sided or sparse neighbourhood and takes the robust fallback row
 # (_interpolation_rows): such rows beside the floor under the splash gave their particles
 # -5e4 to -6e5 Pa and kicks to 24-160 m/s (docs/design-notes.md, "Pressure rows that

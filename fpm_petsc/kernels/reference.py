@@ -143,10 +143,11 @@ def operator_pattern(ptr, idx, n_rows):
 
 
 def wls_poisson(points, ptr, idx, n_rows, h, alpha, normal, row_kind, weights=None):
-    """(coef, c_lap, c_neu, c_abs): the fitted centre value p_i = sum coef p_j + c_lap h^2 f + c_neu h g
-    from the neighbours' Taylor rows and the Laplacian (and, on kind 1, Neumann) constraint rows
-    (none on kind 3: the plain fit; nothing on kind 2). Given `weights` (one per entry) replace
-    the computed ones (wls.fit_values zeroes some)."""
+    """(coef, c_lap, c_neu, c_abs): the fitted centre value p_i = sum coef p_j + c_lap h^2 f
+    + c_neu h g from the neighbours' Taylor rows and the Laplacian (and, on kind 1, Neumann)
+    constraint rows (none on kind 3: the plain fit; nothing on kind 2), and each row's sum of
+    |coef|. Given `weights` (one per entry) replace the computed ones (wls.fit_values zeroes
+    some)."""
     points = np.asarray(points, dtype=np.float64)
     dim = points.shape[1]
     nu = 6 if dim == 2 else 10
