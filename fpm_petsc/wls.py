@@ -173,7 +173,11 @@ def poisson_rows(x_local, neighbours, h, row_kind, normal, alpha=DEFAULT_ALPHA, 
                  backend="compiled"):
     """The WLS Poisson rows of the owned particles (local). row_kind: INTERIOR, NEUMANN or
     DIRICHLET per owned particle; normal: (n_owned, dim) outward unit normals (NEUMANN rows);
-    weights: each entry's (the lists' own by default)."""
+    weights: each entry's (the lists' own by default). The coupling's CSR is the neighbour
+    lists' own (idx and ptr, not copied): SciPy's operations that first put a matrix in
+    canonical form (abs, sum, eliminate_zeros, sort_indices) sort them in place, and a throwaway
+    wrapper that took abs() of it changed a run's trajectory (docs/design-notes.md, "Pressure
+    rows that extrapolate"); the row sums come from the kernel."""
     x_local = np.ascontiguousarray(x_local, dtype=np.float64)
     n = neighbours.n_rows
     row_kind = np.asarray(row_kind, dtype=np.int8)
