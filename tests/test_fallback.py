@@ -5,6 +5,7 @@ neighbours' pressures, instead of a row that extrapolates wildly."""
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from fpm_petsc.neighbours import find_neighbours
 from fpm_petsc.physics import Physics
@@ -104,3 +105,33 @@ def test_coupling_sums_are_the_fitted_rows_absolute_sums():
         want = np.abs(rows.coupling.toarray()).sum(axis=1)
         np.testing.assert_allclose(rows.coupling_sum, want, rtol=1e-14, atol=0)
         assert np.all(rows.coupling_sum[kind == DIRICHLET] == 0) and want.max() > 1.5
+
+
+@pytest.mark.parallel
+def test_the_channel_s_extrapolating_rows_are_counted_alike_on_one_and_all_ranks(comm):
+    """The channel's rows beside its inflow and outflow lines take the fallback for
+    extrapolating (its first 50 steps were re-recorded for it); the counts over all ranks are
+    the same as on one."""
+    import dataclasses
+    import os
+
+    from mpi4py import MPI
+
+    from fpm_petsc.scene import load
+    from fpm_petsc.simulation import Simulation
+
+    path = os.path.join(os.path.dirname(__file__), "..", "cases", "channel_poiseuille.toml")
+    scene = load(path)
+    scene = dataclasses.replace(scene, pressure=dict(scene.pressure, rtol=1e-12))
+
+    def counts(on):
+        sim = Simulation(on, scene, quiet=True)
+        per_step = []
+        for _ in range(20):
+            dt = sim.time_step()
+            per_step.append(sim.stepper.step(sim.state, dt).extrapolating_rows)
+        return per_step
+
+    everywhere = counts(comm)
+    alone = counts(MPI.COMM_SELF)
+    assert everywhere == alone and sum(alone) > 0

@@ -5,8 +5,8 @@ from mpi4py import MPI
 
 from fpm_petsc.kernels import reference
 from fpm_petsc.seeding import index_share
-from fpm_petsc.parallel import (RCB, Halo, global_max, global_min, global_sum, migrate,
-                                needs_rebalance, previous_rows)
+from fpm_petsc.parallel import (RCB, Halo, global_counts, global_max, global_min, global_sum,
+                                migrate, needs_rebalance, previous_rows)
 
 from clouds import distributed_random_cloud, random_points
 
@@ -89,6 +89,7 @@ def test_reductions_on_a_rank_without_particles(comm):
     assert global_min(comm, values) == 0.0
     assert global_sum(comm, values.sum()) == 10.0
     assert global_max(comm, np.zeros(0), empty=-1.0) == -1.0
+    assert global_counts(comm, [values > 1.5, 2, np.zeros(0, dtype=bool)]) == [3, 2 * comm.size, 0]
 
 
 def test_share_covers_every_index_once(comm):
