@@ -185,8 +185,9 @@ class Simulation:
 
     def _warn_if_thin(self, row):
         """One warning on stderr (rank 0) the first time most of the fluid is on the free
-        surface (THIN_SURFACE_SHARE): its volume and pressure are not resolved there. The
-        share is the row's: the first time the largest one so far passes the bound."""
+        surface (THIN_SURFACE_SHARE): its volume and pressure are not resolved there. It reads
+        the largest share so far (Accuracy's surface_share_max), which passes the bound at the
+        first such row."""
         share = self.accuracy.values["surface_share_max"]
         if share <= THIN_SURFACE_SHARE or self._warned_thin:
             return

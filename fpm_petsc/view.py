@@ -98,9 +98,7 @@ class LocalView:
     def near_box(self, points, rank, distance):
         """Which of `points` (n, dim) lie within `distance` of the box of `rank`, under one of
         the periodic image shifts (local)."""
-        if "boxes" not in self._derived:
-            self._derived["boxes"] = self.decomposition.boxes(self.domain)
-        box = self._derived["boxes"][rank]
+        box = self.derived("boxes", lambda: self.decomposition.boxes(self.domain))[rank]
         points = np.asarray(points).reshape(-1, self.decomposition.dim)
         return np.logical_or.reduce([distance_to_box(points + s, box) <= distance for s in
                                      image_shifts(self.domain, self.decomposition.dim)])

@@ -161,7 +161,7 @@ class PoissonRows:
     # sum_j |C_ij| of each row as fitted: 1 where p_i is a weighted mean of its neighbours'
     # values (all C_ij >= 0, as the bulk's rows are to within a few percent), more where the fit
     # extrapolates with coefficients of both signs
-    coupling_sum: np.ndarray = None
+    coupling_sum: np.ndarray
 
     def rhs(self, f, g, dirichlet):
         """d of (I - C) p = d for the source f, the Neumann data g and the Dirichlet values."""

@@ -203,11 +203,10 @@ def test_management_keeps_the_mass_its_centre_and_the_momentum(comm):
 def test_a_fills_mass_comes_from_the_corners_that_have_mass():
     """The corners give in the barycentric proportions; a wall corner (no mass) gives nothing
     and the others make up its part; a light corner gives at most MAX_GIVEN of its own."""
-    from fpm_petsc.effects.management import FILL_SHARE, MAX_GIVEN, Fill, _mass_shares
+    from fpm_petsc.effects.management import FILL_SHARE, MAX_GIVEN, Hole, _mass_shares
 
     index = {10: 0, 11: 1, 12: 2}
-    fill = Fill(point=None, gap=None, corners=(10, 11, 12), rank=0, order=0,
-                weights=np.array([0.2, 0.3, 0.5]))
+    fill = Hole(point=None, gap=None, corners=(10, 11, 12), weights=np.array([0.2, 0.3, 0.5]))
     shares = _mass_shares(fill, np.array([1.0, 1.0, 1.0]), index)
     assert np.allclose(shares, FILL_SHARE * 3 * np.array([0.2, 0.3, 0.5]))
     shares = _mass_shares(fill, np.array([0.0, 1.0, 1.0]), index)  # a wall corner
@@ -318,7 +317,7 @@ def test_the_fills_chosen_are_the_sequential_choice(comm, periodic):
         if (np.hypot(d[:, 0], d[:, 1]) >= 0.08).all():
             expected.append((point, gap, key, rank, len(expected)))
     # every rank knows every fill here; a fill's place among all (its id) only where it is own
-    got = {(c.rank, c.corners): (tuple(c.point), c.gap, c.order) for c in chosen}
+    got = {(c.rank, c.hole.corners): (tuple(c.hole.point), c.hole.gap, c.order) for c in chosen}
     want = {(e[3], e[2]): (tuple(e[0]), e[1], e[4] if e[3] == comm.rank else -1)
             for e in expected}
     same = got == want and len(chosen) == added

@@ -62,15 +62,12 @@ class Hole(NamedTuple):
 
 
 class Fill(NamedTuple):
-    """A hole chosen to be filled: the Hole's fields, the rank that found it (it makes the new
-    particle), and the new particle's place among all chosen fills (its id; -1 for a peer's)."""
+    """A hole chosen to be filled, the rank that found it (it makes the new particle), and the
+    new particle's place among all chosen fills (its id; -1 for a peer's)."""
 
-    point: np.ndarray
-    gap: float
-    corners: tuple
+    hole: Hole
     rank: int
     order: int
-    weights: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -151,11 +148,11 @@ def manage(comm, state, local, settings, physics, walls):
     merging = {i for pair in pairs for i in pair}
     # a hole's point is farther than fill_gap dx from its corners: its circumradius is larger
     large = local.large_triangles(settings.fill_gap * dx)
-    fills = _fill_candidates(x_l, large, ids_l, fluid_l, surface_l, normal_l, state.n, settings,
+    holes = _fill_candidates(x_l, large, ids_l, fluid_l, surface_l, normal_l, state.n, settings,
                              dx, walls, domain)
-    points = np.array([f.point for f in fills], dtype=np.float64).reshape(-1, x_l.shape[1])
+    points = np.array([hole.point for hole in holes], dtype=np.float64).reshape(-1, x_l.shape[1])
     fills, added = _choose_fills(
-        comm, peers, fills, {q: np.flatnonzero(local.near_box(points, q, fill_reach))
+        comm, peers, holes, {q: np.flatnonzero(local.near_box(points, q, fill_reach))
                              for q in peers},
         settings.fill_gap * dx, widest_gap(settings) * dx, merging, domain)
 
@@ -174,18 +171,19 @@ def manage(comm, state, local, settings, physics, walls):
 
     new_mass = {}  # order -> the mass of this rank's new particles
     for fill in fills:  # the corners give the new particle its mass
-        owned = [0 <= local_index.get(corner, -1) < state.n for corner in fill.corners]
+        corners = fill.hole.corners
+        owned = [0 <= local_index.get(corner, -1) < state.n for corner in corners]
         if not any(owned) and fill.rank != comm.rank:
             continue  # neither a corner nor the fill is this rank's
         # the fill's other corners are local here: within fill_edge of an owned one
-        shares = _mass_shares(fill, m_l, local_index)
-        for corner, share, own in zip(fill.corners, shares, owned):
+        shares = _mass_shares(fill.hole, m_l, local_index)
+        for corner, share, own in zip(corners, shares, owned):
             if own:
                 arrays["mass"][local_index[corner]] -= share
         if fill.rank == comm.rank:
             new_mass[fill.order] = shares.sum()
     mine = sorted((f for f in fills if f.rank == comm.rank), key=lambda f: f.order)
-    new_x = np.array([f.point for f in mine], dtype=np.float64).reshape(-1, 2)
+    new_x = np.array([f.hole.point for f in mine], dtype=np.float64).reshape(-1, 2)
     new_ids = np.array([state.next_id + f.order for f in mine], dtype=np.int64)
     new_v, new_p = _interpolate(new_x, x_l, fluid_l, v_l, p_l, physics)
     new_m = np.array([new_mass[f.order] for f in mine])
@@ -202,14 +200,14 @@ def manage(comm, state, local, settings, physics, walls):
     return Changes(added=added, removed=removed)
 
 
-def _mass_shares(fill, m_l, local_index):
-    """The masses the corners of `fill` give its new particle: FILL_SHARE of theirs together, M,
+def _mass_shares(hole, m_l, local_index):
+    """The masses the corners of a Hole give its new particle: FILL_SHARE of theirs together, M,
     in the proportions of the point's barycentric coordinates w_c (so that the mass given is
     centred on the point, sum_c share_c x_c = M q) among the corners that have mass (a wall
     corner has none: the others' w_c are scaled to sum to 1), and none more than MAX_GIVEN of
     its own (a light corner gives that much, and the new particle is lighter by the rest)."""
-    m = np.array([m_l[local_index[c]] for c in fill.corners])
-    w = np.where(m > 0, fill.weights, 0.0)
+    m = np.array([m_l[local_index[c]] for c in hole.corners])
+    w = np.where(m > 0, hole.weights, 0.0)
     if not w.sum() > 0:  # the point lies on the edge of massless corners
         return FILL_SHARE * m
     return np.minimum(w / w.sum() * FILL_SHARE * m.sum(), MAX_GIVEN * m)
@@ -349,8 +347,8 @@ def _choose_fills(comm, peers, candidates, wanted, separation, widest_gap, mergi
         comm, [-rounded[mine], keys[mine, 0], keys[mine, 1], keys[mine, 2]], -widest_gap,
         -separation)
     orders = dict(zip(mine.tolist(), order.tolist()))
-    return [Fill(points[k], float(gaps[k]), tuple(int(i) for i in keys[k]), int(ranks[k]),
-                 orders.get(int(k), -1), weights[k]) for k in chosen], added
+    return [Fill(Hole(points[k], float(gaps[k]), tuple(int(i) for i in keys[k]), weights[k]),
+                 int(ranks[k]), orders.get(int(k), -1)) for k in chosen], added
 
 
 def _provenance(parts):
