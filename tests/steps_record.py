@@ -22,8 +22,9 @@ STEPS = 50
 FEWER_STEPS = {"taylor_green.toml": 30, "elliptical_drop.toml": 20}
 
 
-def run_steps(comm, path, steps=STEPS):
-    """(state, dts) after `steps` steps of the case at `path`, pressure solved to 1e-12."""
+def run_steps(comm, path, steps=STEPS, infos=None):
+    """(state, dts) after `steps` steps of the case at `path`, pressure solved to 1e-12; each
+    step's StepInfo appended to the list `infos` where one is given."""
     from fpm_petsc.scene import load
     from fpm_petsc.simulation import Simulation
 
@@ -33,7 +34,9 @@ def run_steps(comm, path, steps=STEPS):
     dts = []
     for _ in range(steps):
         dts.append(sim.time_step())
-        sim.stepper.step(sim.state, dts[-1])
+        info = sim.stepper.step(sim.state, dts[-1])
+        if infos is not None:
+            infos.append(info)
     return sim.state, np.array(dts)
 
 

@@ -112,25 +112,17 @@ def test_the_channel_s_extrapolating_rows_are_counted_alike_on_one_and_all_ranks
     """The channel's rows beside its inflow and outflow lines take the fallback for
     extrapolating (its first 50 steps were re-recorded for it); the counts over all ranks are
     the same as on one."""
-    import dataclasses
     import os
 
     from mpi4py import MPI
-
-    from fpm_petsc.scene import load
-    from fpm_petsc.simulation import Simulation
+    from steps_record import run_steps
 
     path = os.path.join(os.path.dirname(__file__), "..", "cases", "channel_poiseuille.toml")
-    scene = load(path)
-    scene = dataclasses.replace(scene, pressure=dict(scene.pressure, rtol=1e-12))
 
     def counts(on):
-        sim = Simulation(on, scene, quiet=True)
-        per_step = []
-        for _ in range(20):
-            dt = sim.time_step()
-            per_step.append(sim.stepper.step(sim.state, dt).extrapolating_rows)
-        return per_step
+        infos = []
+        run_steps(on, path, 20, infos)
+        return [info.extrapolating_rows for info in infos]
 
     everywhere = counts(comm)
     alone = counts(MPI.COMM_SELF)

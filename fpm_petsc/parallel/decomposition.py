@@ -127,7 +127,7 @@ class RCB:
 
 def distance_to_box(x, box):
     """Euclidean distance of each point x (n, dim) to the box [box[0], box[1]]."""
-    gap = np.maximum(0.0, np.maximum(box[0] - x, x - box[1]))
+    gap = _gap(x, x, box[0], box[1])
     return np.sqrt((gap ** 2).sum(axis=1))
 
 
@@ -135,8 +135,13 @@ def _box_gap(a, b):
     """Per axis, the gap between the boxes a and b ([lower, upper], broadcasting over leading
     axes), 0 where they overlap; shape (..., 1, dim)."""
     a, b = np.asarray(a), np.asarray(b)
-    return np.maximum(0.0, np.maximum(b[..., 0:1, :] - a[..., 1:2, :],
-                                      a[..., 0:1, :] - b[..., 1:2, :]))
+    return _gap(a[..., 0:1, :], a[..., 1:2, :], b[..., 0:1, :], b[..., 1:2, :])
+
+
+def _gap(lower_a, upper_a, lower_b, upper_b):
+    """Per axis, the gap between [lower_a, upper_a] and [lower_b, upper_b], 0 where they
+    overlap (a point is the box [x, x])."""
+    return np.maximum(0.0, np.maximum(lower_b - upper_a, lower_a - upper_b))
 
 
 def _dim_of(comm, x):
