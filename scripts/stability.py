@@ -77,9 +77,9 @@ class Case:
         self.first_step = first_step
 
 
-def block_impact(gap, closing, share):
+def block_impact(gap, closing, share, fast=True):
     """An impact of blocks whose faces start `gap` apart (a block and a wall: the face's distance
-    from the wall) and close at `closing`: the stencils
+    from the wall) and close at `closing` (in the fast subset where `fast`): the stencils
     couple them once they are h apart, they touch a spacing apart at t_c = (gap - dx) / closing,
     and the window closes as long after t_c as it opened before: [(gap - h) / closing,
     t_c + (h - dx) / closing]. The energy share lost is measured at the window's end."""
@@ -89,7 +89,7 @@ def block_impact(gap, closing, share):
         t_c = (gap - dx) / closing
         return [(max(0.0, (gap - h) / closing), t_c + (h - dx) / closing)]
 
-    return Case(fast=True, impacts=window, checks=lambda *a: block_checks(share, window, *a))
+    return Case(fast=fast, impacts=window, checks=lambda *a: block_checks(share, window, *a))
 
 
 def front_at_wall(x_wall):
@@ -125,7 +125,9 @@ CASES = {  # the fast ones first, the costliest last
     "dam_4x": Case(),
     "rotating_patch_fine": Case(checks=lambda *a: patch_checks(*a), first_step=True),
     "drop_rest": Case(checks=lambda *a: rest_checks(*a)),
+    "block_wall_fine": block_impact(0.2, 1.0, impulse_share(1.0, 1.0), fast=False),
     "dam_16x": Case(),
+    "collision_random_fine": Case(), "collision_we500_fine": Case(),
 }
 
 
