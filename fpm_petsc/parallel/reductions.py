@@ -26,8 +26,7 @@ def global_maxima(comm, arrays, empty=-np.inf):
 
 def global_count(comm, count):
     """Sum over ranks of an integer count (a number, or a boolean mask's True entries)."""
-    count = int(np.count_nonzero(count)) if np.ndim(count) else int(count)
-    return int(comm.allreduce(count, op=MPI.SUM))
+    return global_counts(comm, [count])[0]
 
 
 def global_counts(comm, counts):
