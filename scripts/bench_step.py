@@ -21,10 +21,20 @@ under tracemalloc and each stage's table row adds the traced memory (NumPy's arr
 Python's objects, not PETSc's nor hypre's) at the start of its block with the highest peak and
 that peak, on the rank with the highest (tracing slows the step: read the times from a run
 without it).
+
+Each record also holds the floor the libraries set under the memory (issue 11's target 4):
+the peak RSS of the process before the scene is built (Python, NumPy, SciPy, PETSc, MPI), the
+largest pressure matrix PETSc held in a step (the CSR of I - C: 8 bytes an entry and 4 for its
+column, 4 a row), and the kept BoomerAMG set-up (hypre's copy of its matrix and its levels: the
+heap in use that freeing it gives back, after the measured steps; glibc's mallinfo2), each
+summed over the ranks.
 """
 import argparse
+import cProfile
+import ctypes
 import json
 import os
+import pstats
 import re
 import resource
 import subprocess
@@ -50,6 +60,10 @@ def _arguments():
     parser.add_argument("--label", default="", help="a name for these runs in the records")
     parser.add_argument("--trace-memory", action="store_true",
                         help="each stage's peak of traced (NumPy and Python) memory")
+    parser.add_argument("--profile", action="store_true",
+                        help="the measured steps under cProfile: the seconds in compiled code "
+                             "(the project's kernels, PETSc and hypre, NumPy and SciPy) and in "
+                             "Python")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--petsc", nargs=argparse.REMAINDER, default=[],
                         help="PETSc options for the workers (the rest of the line)")
@@ -97,6 +111,50 @@ def peak_rss_bytes():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: kilobytes
 
 
+class _MallInfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in (
+        "arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks",
+        "fordblks", "keepcost")]
+
+
+def heap_in_use_bytes():
+    """The bytes malloc has handed out and not taken back (glibc's mallinfo2: the arenas'
+    allocated blocks and the mapped ones); None where the C library has no mallinfo2."""
+    try:
+        mallinfo2 = ctypes.CDLL(None).mallinfo2
+    except AttributeError:
+        return None
+    mallinfo2.restype = _MallInfo2
+    info = mallinfo2()
+    return info.uordblks + info.hblkhd
+
+
+def count_matrix_bytes(solver, largest):
+    """Wrap `solver.prepare` so that largest[0] keeps the most bytes of any pressure matrix it
+    built: PETSc's AIJ rows as the compiled kernel writes them (8 + 4 bytes an entry, 4 a
+    row)."""
+    prepare = solver.prepare
+
+    def counted(system):
+        prepare(system)
+        matrix = solver._matrix
+        entries = int(matrix.getInfo(matrix.InfoType.LOCAL)["nz_used"])
+        largest[0] = max(largest[0], 12 * entries + 4 * (matrix.getLocalSize()[0] + 1))
+    solver.prepare = counted
+
+
+def kept_setup_bytes(solver):
+    """The heap in use that freeing the solver's kept preconditioner gives back (its last
+    set-up: for BoomerAMG hypre's copy of the matrix and the levels); the solver sets up afresh
+    if it solves again. None without a kept preconditioner or mallinfo2."""
+    kept = getattr(solver, "kept", None)
+    before = heap_in_use_bytes()
+    if kept is None or before is None:
+        return None
+    kept.inner.destroy()
+    return before - heap_in_use_bytes()
+
+
 def worker(args):
     """Inside mpirun: one job; rank 0 prints the record as one JSON line."""
     import fpm_petsc  # noqa: F401  (puts Debian's petsc4py on the path)
@@ -112,10 +170,14 @@ def worker(args):
     directory = comm.bcast(tempfile.mkdtemp(prefix="bench_step_") if comm.rank == 0 else None)
     n_target = args.particles[0]
     scene = scaled_scene(n_target, args.h_factor, directory)
+    rss_start = peak_rss_bytes()
     if args.trace_memory:
         tracemalloc.start()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     sim = Simulation(comm, scene, output=directory, quiet=True)
+    matrix_bytes = [0]
+    if hasattr(sim.stepper.solver, "_matrix"):
+        count_matrix_bytes(sim.stepper.solver, matrix_bytes)
     setup = (time.perf_counter() - wall0, time.process_time() - cpu0)
     rss_setup = peak_rss_bytes()
     for _ in range(args.warmup):
@@ -125,17 +187,23 @@ def worker(args):
     sim.timers.memory = args.trace_memory
     iterations, setups = [], []
     comm.Barrier()
+    profile = cProfile.Profile() if args.profile else None
     wall0, cpu0 = time.perf_counter(), time.process_time()
+    if profile:
+        profile.enable()
     for _ in range(args.steps):
         info = loop_step(sim)
         iterations.append(info.pressure_iterations)
         setups.append(getattr(sim.stepper.solver, "setups", None))
+    if profile:
+        profile.disable()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     stage_wall = sim.timers.totals(comm)
     stage_cpu = sim.timers.cpu_totals(comm)
     stage_cpu_sum = {k: comm.allreduce(sim.timers.cpu_seconds.get(k, 0.0)) for k in stage_cpu}
     n = sim.particle_totals()
     output = _snapshots(comm, sim, directory, args.snapshots, prepare_directory)
+    kept = kept_setup_bytes(sim.stepper.solver)
     record = dict(
         label=args.label, ranks=comm.size, n_target=n_target, particles=sum(n.values()),
         kinds=n, spacing=spacing_for(n_target), steps=args.steps, warmup=args.warmup,
@@ -150,11 +218,35 @@ def worker(args):
         pressure_iterations=iterations, pressure_setups=setups,
         peak_rss_bytes=comm.allreduce(peak_rss_bytes()),
         peak_rss_setup_bytes=comm.allreduce(rss_setup), output=output,
+        floor_bytes=dict(process=comm.allreduce(rss_start), matrix=comm.allreduce(matrix_bytes[0]),
+                         kept_setup=None if kept is None else comm.allreduce(kept)),
         petsc=" ".join(args.petsc), time=sim.state.time,
-        traced_bytes=_highest_peaks(comm, sim.timers.memory_peaks))
+        traced_bytes=_highest_peaks(comm, sim.timers.memory_peaks),
+        profile_s=profile_groups(profile, comm, args.steps) if profile else None)
     if comm.rank == 0:
         print("RECORD " + json.dumps(record), flush=True)
         subprocess.run(["rm", "-rf", directory], check=False)
+
+
+PROFILE_GROUPS = (("the project's kernels", "fpm_petsc.kernels._compiled"),
+                  ("PETSc and hypre", "petsc4py.PETSc"), ("SciPy's compiled code", "scipy."))
+
+
+def profile_groups(profile, comm, steps):
+    """Seconds a step (summed over the ranks) of the profiled steps by where their own time went:
+    the compiled calls of PROFILE_GROUPS, NumPy's and Python's other built-ins ("other compiled
+    calls"), and the lines of Python; cProfile's cost per Python call inflates the last."""
+    seconds = {}
+    for (path, _, name), (_, _, own, _, _) in pstats.Stats(profile).stats.items():
+        if path != "~":
+            group = "Python"
+        else:
+            group = next((g for g, key in PROFILE_GROUPS if key in name), "other compiled calls")
+            if "sparsetools" in name:
+                group = "SciPy's compiled code"
+        seconds[group] = seconds.get(group, 0.0) + own / steps
+    every = comm.allgather(seconds)
+    return {group: sum(s.get(group, 0.0) for s in every) for group in set().union(*every)}
 
 
 def _highest_peaks(comm, peaks):
@@ -189,7 +281,8 @@ def _snapshots(comm, sim, directory, count, prepare_directory):
 def _mpirun(ranks, n, args):
     command = ["--particles", str(n), "--steps", str(args.steps), "--warmup", str(args.warmup),
                "--snapshots", str(args.snapshots), "--h-factor", str(args.h_factor),
-               "--label", args.label] + (["--trace-memory"] if args.trace_memory else [])
+               "--label", args.label] + (["--trace-memory"] if args.trace_memory else []) \
+        + (["--profile"] if args.profile else [])
     if args.petsc:
         command += ["--petsc", *args.petsc]
     return worker_records(__file__, ranks, command, f"N {n:g}, {ranks} ranks")[0]
@@ -225,7 +318,8 @@ def stage_table(record):
              f"{1e6 * record['step_cpu_sum_s'] / record['particles']:.1f} CPU us per particle "
              f"per step (all ranks), peak RSS "
              f"{record['peak_rss_bytes'] / record['particles'] / 1024:.2f} KiB per particle; "
-             f"pressure iterations {record['pressure_iterations']}", "",
+             f"pressure iterations {record['pressure_iterations']}", floor_line(record),
+             profile_line(record), "",
              "| stage | CPU s/step (busiest rank) | share | wall s/step (slowest rank) "
              "| CPU us/particle/step (all ranks) |" + (" traced MiB at start | traced peak MiB |"
                                                       if traced else ""),
@@ -242,6 +336,30 @@ def stage_table(record):
     lines.append(f"| **step** | **{total:.4f}** | 100% | **{record['step_wall_s']:.4f}** | "
                  f"**{1e6 * record['step_cpu_sum_s'] / record['particles']:.2f}** |" + step_peak)
     return "\n".join(lines)
+
+
+def floor_line(record):
+    """The floor the libraries set under the memory, in KiB a particle (floor_bytes)."""
+    floor = record.get("floor_bytes")
+    if not floor:
+        return ""
+    kib = {k: None if v is None else v / record["particles"] / 1024 for k, v in floor.items()}
+    parts = [f"{name} {kib[key]:.2f}" for key, name in (
+        ("process", "the process before the scene"), ("matrix", "PETSc's pressure matrix"),
+        ("kept_setup", "the kept set-up")) if kib[key] is not None]
+    total = sum(v for v in kib.values() if v is not None)
+    return f"floor under the memory: {' + '.join(parts)} = {total:.2f} KiB per particle"
+
+
+def profile_line(record):
+    """Where the profiled steps' own time went, in CPU us a particle a step (profile_s)."""
+    groups = record.get("profile_s")
+    if not groups:
+        return ""
+    total = sum(groups.values())
+    parts = [f"{name} {1e6 * t / record['particles']:.2f} ({100 * t / total:.0f}%)"
+             for name, t in sorted(groups.items(), key=lambda item: -item[1])]
+    return "under cProfile, us a particle a step: " + ", ".join(parts)
 
 
 def summary_table(records):
