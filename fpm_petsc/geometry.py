@@ -24,6 +24,17 @@ from .seeding import hashed_uniform, index_share
 
 FLUID, WALL, INFLOW, OUTFLOW = 0, 1, 2, 3
 KIND_NAMES = {FLUID: "fluid", WALL: "wall", INFLOW: "inflow", OUTFLOW: "outflow"}
+# What a boundary particle costs a step against a fluid particle, for the load balance: the
+# kernels go over the rows that take part, and most of a wall does not (on the dam break at
+# 1.6e5 particles the busiest of 8 ranks went over 1.025x the mean of those rows' neighbour
+# entries with the particles counted alike, 1.006x with this weight; docs/scaling.md)
+BOUNDARY_LOAD = 0.1
+
+
+def load_weights(kind):
+    """Each particle's share of a step's work, what the decomposition balances: 1 a fluid
+    particle, BOUNDARY_LOAD a wall, inflow or outflow particle."""
+    return np.where(np.asarray(kind) == FLUID, 1.0, BOUNDARY_LOAD)
 
 
 @dataclass

@@ -8,7 +8,7 @@ from .domain import Domain
 from .effects import Setup, parts_for
 from .effects.free_surface import WALL_MARGIN
 from .geometry import (FLUID, INFLOW, _winding_inside, body_id_starts, closed_loops,
-                       initial_particles, nearest_wall)
+                       initial_particles, load_weights, nearest_wall)
 from .io.checkpoint import read_checkpoint
 from .parallel import (RCB, first_given, global_all, global_any, global_count, global_max,
                        migrate)
@@ -33,7 +33,7 @@ def initial_state(comm, scene):
     arrays = dict(part.arrays(), free_surface=np.zeros(n, dtype=bool), curvature=np.zeros(n),
                   mass=np.zeros(n))  # weighed once the free surface is known (weigh())
     _check_bodies(comm, scene, arrays)
-    rcb = RCB.build(comm, arrays["x"])
+    rcb = RCB.build(comm, arrays["x"], load_weights(arrays["kind"]))
     next_id = int(global_max(comm, arrays["ids"] + 1, empty=0))
     return State(migrate(comm, rcb.owner(arrays["x"]), arrays), next_id=next_id), rcb
 
@@ -42,7 +42,8 @@ def restart_state(comm, path):
     """(state, decomposition, meta) from a checkpoint (collective). A checkpoint written before
     particles carried their mass has none: the masses are all zero then (weigh() them)."""
     try:
-        arrays, meta, rcb = read_checkpoint(comm, path, STATE_FIELDS, optional=("mass",))
+        arrays, meta, rcb = read_checkpoint(comm, path, STATE_FIELDS, optional=("mass",),
+                                            weights=lambda a: load_weights(a["kind"]))
     except (OSError, KeyError) as error:
         raise SceneError(path, "", f"cannot be read as a checkpoint ({error})") from None
     if "mass" not in arrays:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .diagnostics import VOLUME_EDGE
-from .geometry import FLUID
+from .geometry import FLUID, load_weights
 from .kernels.taylor import linear_fits, value_weights
 from .neighbours import row_entries
 from .parallel import (RCB, first_given, global_count, global_counts, global_max, global_sum,
@@ -259,8 +259,9 @@ class Stepper:
                 f"for its smoothing length")
 
     def _distribute(self, state):
-        if needs_rebalance(self.comm, state.n):
-            self._decomposition = RCB.build(self.comm, state["x"])
+        weights = load_weights(state["kind"])
+        if needs_rebalance(self.comm, weights.sum()):
+            self._decomposition = RCB.build(self.comm, state["x"], weights)
         state.arrays = migrate(self.comm, self._decomposition.owner(state["x"]), state.arrays)
 
     def _stencils(self, view):

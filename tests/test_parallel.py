@@ -31,6 +31,22 @@ def test_rcb_balances_the_load(comm):
     assert comm.allreduce(bool(np.all(rcb.owner(cloud.x) == comm.rank)), op=MPI.LAND)
 
 
+def test_rcb_balances_weighted_load(comm):
+    """Particles weighing 0.1 (those of the unit square's left fifth, as a wall's weigh against
+    the fluid's) make the boxes balance the summed weights, not the counts."""
+    cloud, _ = distributed_random_cloud(comm, 6000)
+    weights = np.where(cloud.x[:, 0] < 0.2, 0.1, 1.0)
+    rcb = RCB.build(comm, cloud.x, weights)
+    moved = migrate(comm, rcb.owner(cloud.x), {"x": cloud.x, "w": weights})
+    loads = comm.allgather(float(moved["w"].sum()))
+    counts = comm.allgather(len(moved["w"]))
+    assert max(loads) - min(loads) <= 2.0  # a cut falls between two particles
+    assert not needs_rebalance(comm, moved["w"].sum())
+    if comm.size > 1:  # the light particles' boxes hold more of them
+        assert max(counts) > 1.1 * min(counts)
+        assert needs_rebalance(comm, len(moved["w"]))
+
+
 def test_migration_loses_and_duplicates_no_particle(comm):
     n = 3000
     cloud, rcb = distributed_random_cloud(comm, n)

@@ -74,10 +74,11 @@ def write_checkpoint(comm, directory, arrays, meta, decomposition, keep):
     return path
 
 
-def read_checkpoint(comm, path, names, optional=()):
+def read_checkpoint(comm, path, names, optional=(), weights=None):
     """(arrays, meta, decomposition) of this rank from the checkpoint at `path` (collective):
-    the `names` (those among `optional` only where the file has them). Raises OSError or
-    KeyError for a missing or incomplete file."""
+    the `names` (those among `optional` only where the file has them); on another number of
+    ranks than it was written on, decomposed anew with `weights(arrays)` (each particle's load)
+    where given. Raises OSError or KeyError for a missing or incomplete file."""
     with h5py.File(path, "r") as f:
         meta = {k: f.attrs[k].item() if hasattr(f.attrs[k], "item") else f.attrs[k]
                 for k in f.attrs}
@@ -94,6 +95,6 @@ def read_checkpoint(comm, path, names, optional=()):
     if same:
         decomposition = RCB(dim=arrays["x"].shape[1], **tree)
     else:
-        decomposition = RCB.build(comm, arrays["x"])
+        decomposition = RCB.build(comm, arrays["x"], None if weights is None else weights(arrays))
         arrays = migrate(comm, decomposition.owner(arrays["x"]), arrays)
     return arrays, meta, decomposition

@@ -1,8 +1,9 @@
 """Spatial decomposition by recursive coordinate bisection (RCB), and particle migration.
 
-Space is cut into one box per rank: each cut splits a node's ranks in two and its particles in
-the same proportion, across the longest side of the node's particle bounding box. Only counts
-and bounding boxes are reduced; no rank sees another rank's particles.
+Space is cut into one box per rank: each cut splits a node's ranks in two and its particles'
+load (each particle's weight, 1 by default) in the same proportion, across the longest side of
+the node's particle bounding box. Only loads and bounding boxes are reduced; no rank sees another
+rank's particles.
 """
 from dataclasses import dataclass
 
@@ -31,9 +32,11 @@ class RCB:
     right: np.ndarray
 
     @classmethod
-    def build(cls, comm, x):
-        """Balance the owned positions x (n, dim) of all ranks over comm.size boxes (collective)."""
+    def build(cls, comm, x, weights=None):
+        """Balance the owned positions x (n, dim) of all ranks over comm.size boxes, each
+        particle counted with its weight (n,) where one is given (collective)."""
         x = np.asarray(x, dtype=np.float64).reshape(-1, _dim_of(comm, x))
+        weights = None if weights is None else np.asarray(weights, dtype=np.float64)
         dim = x.shape[1]
         nodes = [[0, comm.size, 0, 0.0, -1, -1]]  # lo, hi, axis, cut, left, right
         level = [0]  # the nodes being split now
@@ -44,12 +47,12 @@ class RCB:
                 break
             slot = {k: s for s, k in enumerate(level)}
             active = np.array([slot[k] for k in splits])
-            counts, box_lo, box_hi = _node_stats(comm, x, node_of, len(level))
+            counts, box_lo, box_hi = _node_stats(comm, x, weights, node_of, len(level))
             axis = np.argmax(box_hi[active] - box_lo[active], axis=1)
             n_left = np.array([(nodes[k][1] - nodes[k][0]) // 2 for k in splits])
             n_ranks = np.array([nodes[k][1] - nodes[k][0] for k in splits])
             target = counts[active] * n_left / n_ranks
-            cut = _bisect_cuts(comm, x, node_of, active, axis, target,
+            cut = _bisect_cuts(comm, x, weights, node_of, active, axis, target,
                                box_lo[active, axis], box_hi[active, axis], len(level))
             next_level, child_of = [], {}
             for s, k in enumerate(splits):
@@ -150,10 +153,11 @@ def _dim_of(comm, x):
     return comm.allreduce(local, op=MPI.MAX)
 
 
-def _node_stats(comm, x, node_of, n_nodes):
-    """Per node: particle count and bounding box over all ranks (collective)."""
+def _node_stats(comm, x, weights, node_of, n_nodes):
+    """Per node: load (the particles' weights, or their count) and bounding box over all ranks
+    (collective)."""
     dim = x.shape[1]
-    counts = np.bincount(node_of, minlength=n_nodes).astype(np.float64)
+    counts = np.bincount(node_of, weights=weights, minlength=n_nodes).astype(np.float64)
     lo = np.full((n_nodes, dim), np.inf)
     hi = np.full((n_nodes, dim), -np.inf)
     if len(x):
@@ -169,8 +173,9 @@ def _node_stats(comm, x, node_of, n_nodes):
     return counts, lo, hi
 
 
-def _bisect_cuts(comm, x, node_of, active, axis, target, lo, hi, n_nodes):
-    """Cuts c with count(x[axis] < c) closest to target in each active node (collective)."""
+def _bisect_cuts(comm, x, weights, node_of, active, axis, target, lo, hi, n_nodes):
+    """Cuts c with the load of x[axis] < c (the weights' sum, or the count) closest to target in
+    each active node (collective)."""
     lo, hi = lo.copy(), hi.copy()
     hi = hi + 1e-12 * np.maximum(1.0, np.abs(hi))  # so that the cut can pass the last particle
     axis_of = np.zeros(n_nodes, dtype=np.int64)
@@ -181,10 +186,13 @@ def _bisect_cuts(comm, x, node_of, active, axis, target, lo, hi, n_nodes):
     slot = np.full(n_nodes, -1)
     slot[active] = np.arange(len(active))
     owner = slot[node_of[rows]]
+    row_weights = None if weights is None else weights[rows]
     for _ in range(_BISECTION_STEPS):
         mid = 0.5 * (lo + hi)
         below = coord < mid[owner]
-        count = np.bincount(owner[below], minlength=len(active)).astype(np.float64)
+        count = np.bincount(owner[below], minlength=len(active),
+                            weights=None if weights is None else row_weights[below])
+        count = count.astype(np.float64)
         count = allreduce_array(comm, count, MPI.SUM)
         too_few = count < target
         lo = np.where(too_few, mid, lo)
@@ -192,9 +200,10 @@ def _bisect_cuts(comm, x, node_of, active, axis, target, lo, hi, n_nodes):
     return hi
 
 
-def needs_rebalance(comm, n_owned, tolerance=0.1):
-    """True on all ranks when the largest load exceeds the mean by more than `tolerance`."""
-    loads = comm.allgather(int(n_owned))
+def needs_rebalance(comm, load, tolerance=0.1):
+    """True on all ranks when the largest load (a rank's particles' weights summed, or their
+    count) exceeds the mean by more than `tolerance`."""
+    loads = comm.allgather(float(load))
     mean = sum(loads) / len(loads)
     return mean > 0 and max(loads) > (1.0 + tolerance) * mean
 
