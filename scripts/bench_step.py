@@ -242,8 +242,6 @@ def profile_groups(profile, comm, steps):
             group = "Python"
         else:
             group = next((g for g, key in PROFILE_GROUPS if key in name), "other compiled calls")
-            if "sparsetools" in name:
-                group = "SciPy's compiled code"
         seconds[group] = seconds.get(group, 0.0) + own / steps
     every = comm.allgather(seconds)
     return {group: sum(s.get(group, 0.0) for s in every) for group in set().union(*every)}

@@ -191,9 +191,8 @@ def _bisect_cuts(comm, x, weights, node_of, active, axis, target, lo, hi, n_node
         mid = 0.5 * (lo + hi)
         below = coord < mid[owner]
         count = np.bincount(owner[below], minlength=len(active),
-                            weights=None if weights is None else row_weights[below])
-        count = count.astype(np.float64)
-        count = allreduce_array(comm, count, MPI.SUM)
+                            weights=None if row_weights is None else row_weights[below])
+        count = allreduce_array(comm, count.astype(np.float64), MPI.SUM)
         too_few = count < target
         lo = np.where(too_few, mid, lo)
         hi = np.where(too_few, hi, mid)
