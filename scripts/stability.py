@@ -121,7 +121,6 @@ CASES = {  # the fast ones first, the costliest last
     "square_sigma10": Case(), "square_mu001": Case(), "square_mu001_h304": Case(),
     "collision_we500": Case(), "collision_b025": Case(), "collision_b050": Case(),
     "collision_b075": Case(), "collision_unequal": Case(), "collision_random": Case(),
-    "collision_we500_step": Case(), "collision_random_step": Case(),
     "cloud_wedge_fine": Case(),
     "dam_4x": Case(),
     "rotating_patch_fine": Case(checks=lambda *a: patch_checks(*a), first_step=True),

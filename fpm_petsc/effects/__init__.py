@@ -14,6 +14,7 @@ from .inflow import Inflow
 from .management import Management
 from .outflow import Outflow
 from .periodic import Periodic
+from .strain_limit import StrainLimit
 from .surface_tension import SurfaceTension
 from .velocity_filter import VelocityFilter
 from .viscosity import Viscosity
@@ -21,7 +22,7 @@ from .volume_correction import VolumeCorrection
 from .walls import Walls
 
 PARTS = (VolumeCorrection, Inflow, Management, Walls, Outflow, Periodic, FreeSurface,
-         SurfaceTension, Viscosity, Gravity, VelocityFilter, MomentumCorrection)
+         SurfaceTension, Viscosity, Gravity, VelocityFilter, MomentumCorrection, StrainLimit)
 
 
 @dataclass(frozen=True)
