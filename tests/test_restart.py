@@ -11,8 +11,11 @@ from fpm_petsc.simulation import Simulation
 
 from scenes import HEXAGON, drop_scene
 
+# Ten steps of max_dt (0.01): the strain limit, which would shorten the corners' collapse, is off
+# here (test_strain_limit.py restarts a run it sets the steps of).
 SETTINGS = dict(name="hexagon", end_time=0.1, layout="jittered", body=HEXAGON,
-                extra="[pressure]\nrtol = 1e-12\n[checkpoint]\nevery_steps = 5\nkeep = 2")
+                extra="strain_factor = 0\n[pressure]\nrtol = 1e-12\n"
+                      "[checkpoint]\nevery_steps = 5\nkeep = 2")
 COMPARED = [c for c in COLUMNS if c not in ("wall_seconds",)]
 SOLVER = ("pressure_iterations", "pressure_residual")  # differ with the rank count
 
