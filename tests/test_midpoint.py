@@ -19,13 +19,11 @@ CASE = os.path.join(os.path.dirname(__file__), "..", "cases", "taylor_green.toml
 
 
 def _vortex(projection, across=25, **fluid):
-    """The case at `across` particles across, at the case's step (max_dt 0.05: the strain limit,
-    which shortens it to 0.0215 at 25 across, is off: these tests compare the steps' orders)."""
     scene = load(CASE)
     dx = 1.0 / across
     return dataclasses.replace(
         scene, pressure=dict(scene.pressure, projection=projection),
-        fluid=dict(scene.fluid, **fluid), time=dict(scene.time, strain_factor=0.0),
+        fluid=dict(scene.fluid, **fluid),
         particles=dict(scene.particles, spacing=dx, smoothing_length=3.1 * dx))
 
 
