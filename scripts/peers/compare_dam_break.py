@@ -5,12 +5,13 @@ spacing 0.03 m on a lattice, about 2,200 fluid particles, to t = 0.7 s), each on
 (taskset -c 0 where present), one after the other in one run.
 
     .venv/bin/python scripts/peers/compare_dam_break.py [--output out/peers/dam_break]
-                                                        [--variants 1e-3:1e-8 1e-2:1e-6 ...]
+                                                        [--variants 1e-3:1e-8 1e-2:1e-6:0 ...]
                                                         [--repeat 3]
 
 fpm-petsc runs cases/hard/dam_water_h31.toml (h = 3.1 spacings) with end_time 0.7 and each
-variant MAX_DT:RTOL given (time.max_dt, the CFL and viscous limits still applying, and
-pressure.rtol; the scene's own are 1e-3 and 1e-8); PySPH runs with
+variant MAX_DT:RTOL[:STRAIN_FACTOR] given (time.max_dt, the CFL, viscous and strain limits
+still applying, pressure.rtol and, where given, time.strain_factor; the scene's own are 1e-3,
+1e-8 and the default 0.04); PySPH runs with
 `--scheme wcsph --tf 0.7 --disable-output` for its time and once more with output for its front.
 Both fronts are compared with Martin & Moyce (1952) for T = t sqrt(2 g / a) <= 3 (a = 1 m) by
 the same interpolation (pysph_runs.front_rms); fpm-petsc's front is diagnostics.csv's front_x
@@ -46,11 +47,13 @@ SCENE = os.path.join(ROOT, "cases", "hard", "dam_water_h31.toml")
 END_TIME = 0.7
 
 
-def scene_text(max_dt, rtol):
-    """The metre-scale dam break to t = 0.7 with time.max_dt = max_dt and pressure.rtol = rtol,
-    no snapshots but the first and last."""
+def scene_text(max_dt, rtol, strain_factor=None):
+    """The metre-scale dam break to t = 0.7 with time.max_dt = max_dt, pressure.rtol = rtol and
+    time.strain_factor (where not None), no snapshots but the first and last."""
     with open(SCENE) as f:
         text = f.read()
+    if strain_factor is not None:
+        text = re.sub(r"(?m)^\[time\]$", f"[time]\nstrain_factor = {strain_factor!r}", text)
     text = re.sub(r"(?m)^end_time = \S+", f"end_time = {END_TIME!r}", text)
     text = re.sub(r"(?m)^max_dt = \S+", f"max_dt = {max_dt!r}", text)
     text = re.sub(r"(?m)^rtol = \S+", f"rtol = {rtol!r}", text)
@@ -60,7 +63,7 @@ def scene_text(max_dt, rtol):
 Run = namedtuple("Run", "wall cpu steps particles rms loop")
 
 
-def fpm_petsc_run(max_dt, rtol, output):
+def fpm_petsc_run(max_dt, rtol, strain_factor, output):
     """The Run of one fpm-petsc run on one rank: the process's wall and CPU seconds, the steps,
     the fluid particles, the front RMS and the run loop's wall seconds (summary.json: after the
     set-up, like PySPH's "Run took")."""
@@ -68,7 +71,7 @@ def fpm_petsc_run(max_dt, rtol, output):
     os.makedirs(output)
     scene = os.path.join(output, "scene.toml")
     with open(scene, "w") as f:
-        f.write(scene_text(max_dt, rtol))
+        f.write(scene_text(max_dt, rtol, strain_factor))
     wall, cpu = timed_run(scene, output)
     d = np.genfromtxt(os.path.join(output, "diagnostics.csv"), delimiter=",", names=True)
     T = d["time"] * math.sqrt(2 * pysph_runs.G / pysph_runs.COLUMN_WIDTH)
@@ -82,31 +85,36 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--output", default="out/peers/dam_break")
     parser.add_argument("--variants", nargs="+", default=["1e-3:1e-8", "1e-2:1e-6"],
-                        help="MAX_DT:RTOL of each fpm-petsc run")
+                        help="MAX_DT:RTOL[:STRAIN_FACTOR] of each fpm-petsc run")
     parser.add_argument("--repeat", type=int, default=1,
                         help="rounds of all runs, timed in turn (medians reported)")
     args = parser.parse_args()
     os.makedirs(args.output, exist_ok=True)
-    variants = [tuple(float(v) for v in variant.split(":")) for variant in args.variants]
+    variants = [(tuple(float(v) for v in variant.split(":")) + (None,))[:3]
+                for variant in args.variants]
     have_pysph = pysph_runs.installed()
     if not have_pysph:
         print("PySPH is not installed (scripts/peers/install_pysph.sh): fpm-petsc only")
     runs = {variant: [] for variant in variants}  # a Run per round
     pysph = []  # the timing runs' results, per round
     for _ in range(args.repeat):
-        for max_dt, rtol in variants:
-            runs[(max_dt, rtol)].append(fpm_petsc_run(
-                max_dt, rtol, os.path.join(args.output, f"fpm-petsc_dt{max_dt:g}_rtol{rtol:g}")))
+        for max_dt, rtol, strain in variants:
+            name = (f"fpm-petsc_dt{max_dt:g}_rtol{rtol:g}"
+                    + ("" if strain is None else f"_strain{strain:g}"))
+            runs[(max_dt, rtol, strain)].append(fpm_petsc_run(
+                max_dt, rtol, strain, os.path.join(args.output, name)))
         if have_pysph:
             pysph.append(pysph_runs.dam_break(scheme="wcsph", tf=END_TIME))
     pysph_walls = [timed["wall_seconds"] for timed in pysph]
     rows = []
-    for (max_dt, rtol), results in runs.items():
+    for (max_dt, rtol, strain), results in runs.items():
         walls, loops = [r.wall for r in results], [r.loop for r in results]
         ratios = [w / p for w, p in zip(loops, pysph_walls)]
-        rows.append((f"fpm-petsc (h = 3.1 spacings, max_dt {max_dt:g} s, rtol {rtol:g}, "
-                     "Krylov)", results[0].particles, results[0].steps, walls, loops,
-                     float(np.median([r.cpu for r in results])), results[0].rms, None, ratios))
+        strain_text = "" if strain is None else f", strain_factor {strain:g}"
+        rows.append((f"fpm-petsc (h = 3.1 spacings, max_dt {max_dt:g} s, rtol {rtol:g}"
+                     f"{strain_text}, Krylov)", results[0].particles, results[0].steps, walls,
+                     loops, float(np.median([r.cpu for r in results])), results[0].rms, None,
+                     ratios))
     if have_pysph:
         fronts = pysph_runs.dam_break(scheme="wcsph", tf=END_TIME,
                                       output_dir=os.path.join(args.output, "pysph"))
