@@ -123,8 +123,8 @@ SECTIONS = {
         _f("viscous_factor", "float", 0.5, low=0.0, low_open=True,
            help="dt <= factor / (nu max |Laplacian diagonal|) (explicit viscosity)"),
         _f("strain_factor", "float", 0.04, low=0.0,
-           help="dt <= factor / max |D| over the fluid away from walls (D the strain rate of "
-                "the velocity the step moves with; 0: off)"),
+           help="dt <= factor / max |D| over the free surface away from walls (D the strain "
+                "rate of the velocity the step moves with; 0: off)"),
         _f("viscosity", "str", "explicit", choices=("explicit", "implicit"),
            help="explicit: v* += dt nu Lap v under the viscous limit; implicit: v* from "
                 "(I - dt nu Lap) v* = v, one sparse solve a step and no viscous limit"),

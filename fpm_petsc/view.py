@@ -118,12 +118,18 @@ class LocalView:
 
     def _replace(self, neighbours):
         self.neighbours = neighbours
-        for of_the_old_lists in ("fluid_weights", "fluid_fit"):
+        for of_the_old_lists in ("fluid_weights", "fluid_fit", "fluid_clear_of_boundaries"):
             self._derived.pop(of_the_old_lists, None)
 
     def count_neighbours(self, local_mask):
         """How many neighbours of each owned particle are marked in the local mask."""
         return self.neighbours.count_marked(local_mask)
+
+    def fluid_clear_of_boundaries(self):
+        """The owned fluid particles with no wall, inflow or outflow particle among their
+        neighbours (computed once per view)."""
+        return self.derived("fluid_clear_of_boundaries", lambda: self.fluid_l[:self.n_owned]
+                            & (self.count_neighbours(~self.fluid_l) == 0))
 
     def fluid_weights(self, h, alpha):
         """(row, neighbour, weight, row total) of the neighbour entries of the owned boundary
@@ -164,7 +170,7 @@ class LocalView:
         def fit():
             fluid = self.fluid_l[:self.n_owned]
             good = fluid & (stencil_quality >= weak)
-            mixed = fluid & (self.count_neighbours(~self.fluid_l) > 0)
+            mixed = fluid & ~self.fluid_clear_of_boundaries()
             if mixed.any():  # the quality of the fluid part of the mixed neighbourhoods
                 quality = wls.stencil_quality(self.x, self.fluid_neighbours(mixed), h,
                                               alpha=alpha, eig_cap=weak)

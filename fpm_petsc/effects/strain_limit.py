@@ -22,7 +22,6 @@ yet; the surface's rows are among them); a checkpoint keeps it.
 """
 import numpy as np
 
-from ..geometry import FLUID
 from ..parallel import global_max
 from .base import Part
 
@@ -39,8 +38,7 @@ def strain_rate_max(comm, state, view, ops, v, fallback_eigenvalue=0.0, surface=
     """max |D| over the owned fluid rows with a second-order stencil (min_eig at least
     `fallback_eigenvalue`), no boundary neighbour and, with `surface`, on the free surface (the
     owned velocities v; collective)."""
-    rows = ((state["kind"] == FLUID) & view.active & (ops.min_eig >= fallback_eigenvalue)
-            & (view.count_neighbours(~view.fluid_l) == 0))
+    rows = view.fluid_clear_of_boundaries() & view.active & (ops.min_eig >= fallback_eigenvalue)
     if surface:
         rows &= state["free_surface"]
     rate = largest_strain_rate(ops.grad(view.extend(v)))

@@ -28,7 +28,6 @@ fluid that nothing enters or leaves and that has a free surface to move.
 import numpy as np
 
 from ..diagnostics import geometry
-from ..geometry import FLUID
 from .base import Part
 
 MAX_SHIFT = 0.25  # spacings: the most a particle moves in one correction
@@ -83,7 +82,7 @@ class VolumeCorrection(Part):
             self.share = None  # what the column reports: nothing given
             return
         state, view = flow.state, flow.view
-        moved = (state["kind"] == FLUID) & (view.count_neighbours(~view.fluid_l) == 0)
+        moved = view.fluid_clear_of_boundaries()
         shift = flow.displacement
         length = np.linalg.norm(shift, axis=1)
         cap = MAX_SHIFT * self.spacing
