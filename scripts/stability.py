@@ -121,6 +121,7 @@ CASES = {  # the fast ones first, the costliest last
     "square_sigma10": Case(), "square_mu001": Case(), "square_mu001_h304": Case(),
     "collision_we500": Case(), "collision_b025": Case(), "collision_b050": Case(),
     "collision_b075": Case(), "collision_unequal": Case(), "collision_random": Case(),
+    "blocks_square_fine": block_impact(0.3, 2.0, impulse_share(1.0, 1.0), fast=False),
     "cloud_wedge_fine": Case(),
     "dam_4x": Case(),
     "rotating_patch_fine": Case(checks=lambda *a: patch_checks(*a), first_step=True),
@@ -315,7 +316,10 @@ def energy_checks(scene, d):
     kinetic energy the viscous steps took, viscous_work) is reported, not judged: the two
     measures of the viscous loss differ by 5-7% of E_0 in the hard cases, D 40% ahead of W in a
     merging collision, W ahead of D where the viscous normal stress works through the surface
-    pressure (docs/design-notes.md, "The viscous step's own loss")."""
+    pressure (docs/design-notes.md, "The viscous step's own loss"). With surface tension the
+    largest change of S = sigma L from one row to the next is reported too: L is measured
+    through the free-surface particles, and it jumps where their flags or normals change
+    (docs/stability.md, "The merge distance")."""
     e, budget = d["total_energy"], d["total_energy"] + d["dissipated_energy"]
     e0 = e[0]
     volume = 100 * (d["volume"] / d["volume"][0] - 1)  # the masses are the measured volumes
@@ -329,6 +333,12 @@ def energy_checks(scene, d):
                        f"t = {d['time'][k]:.4g} (E_0 {e0:.4g}; volume then {volume[k]:+.2f}%)",
                        f"< {100 * ENERGY:g}%" if judged else "reported",
                        rise[k] <= ENERGY * scale or not judged))
+    if scene.fluid["surface_tension"] > 0 and len(e) > 1:  # the surface measure's own noise
+        jump = np.abs(np.diff(d["surface_energy"]))
+        k = int(np.argmax(jump))
+        checks.append(("surface energy S: largest change in one row / E_0",
+                       f"{_pct(jump[k] / scale, sign=False)} at t = {d['time'][k + 1]:.4g}",
+                       "reported", True))
     if scene.fluid["viscosity"] == 0:
         for lo, hi in stretches(scene, d):
             inside = (d["time"] >= lo) & (d["time"] <= hi)
