@@ -317,9 +317,9 @@ def energy_checks(scene, d):
     measures of the viscous loss differ by 5-7% of E_0 in the hard cases, D 40% ahead of W in a
     merging collision, W ahead of D where the viscous normal stress works through the surface
     pressure (docs/design-notes.md, "The viscous step's own loss"). With surface tension the
-    largest change of S = sigma L from one row to the next is reported too: L is measured
-    through the free-surface particles, and it jumps where their flags or normals change
-    (docs/stability.md, "The merge distance")."""
+    largest change of E + D from one row to the next is reported too: the flow moves energy
+    between K and S = sigma L smoothly, but L, measured through the free-surface particles,
+    jumps where their flags or normals change (design-notes.md, "The merge distance")."""
     e, budget = d["total_energy"], d["total_energy"] + d["dissipated_energy"]
     e0 = e[0]
     volume = 100 * (d["volume"] / d["volume"][0] - 1)  # the masses are the measured volumes
@@ -334,10 +334,11 @@ def energy_checks(scene, d):
                        f"< {100 * ENERGY:g}%" if judged else "reported",
                        rise[k] <= ENERGY * scale or not judged))
     if scene.fluid["surface_tension"] > 0 and len(e) > 1:  # the surface measure's own noise
-        jump = np.abs(np.diff(d["surface_energy"]))
+        jump = np.abs(np.diff(budget))
         k = int(np.argmax(jump))
-        checks.append(("surface energy S: largest change in one row / E_0",
-                       f"{_pct(jump[k] / scale, sign=False)} at t = {d['time'][k + 1]:.4g}",
+        checks.append(("E + dissipated from row to row: largest change / E_0",
+                       f"{_pct(jump[k] / scale, sign=False)} at t = {d['time'][k + 1]:.4g} "
+                       f"(S {d['surface_energy'][k]:.4g} -> {d['surface_energy'][k + 1]:.4g})",
                        "reported", True))
     if scene.fluid["viscosity"] == 0:
         for lo, hi in stretches(scene, d):
@@ -628,7 +629,10 @@ CHECKS_TEXT = """\
   energy, the integral of `2 mu D : D` (viscosity and impacts only take energy away). `E + W`,
   with `W` the kinetic energy the viscous steps took (`viscous_work`), is reported, not judged:
   the two measures of the viscous loss differ by 5-7% of `E_0` in the hard cases, each way
-  (design-notes.md, "The viscous step's own loss"). An inviscid flow keeps `E` within 1% of
+  (design-notes.md, "The viscous step's own loss"). With surface tension the largest change
+  of `E + D` from one row to the next is reported too: the flow trades `K` and `S` smoothly,
+  but the surface's length, measured through its particles, jumps where their flags or normals
+  change (design-notes.md, "The merge distance"). An inviscid flow keeps `E` within 1% of
   its value at the start of each stretch between impacts (the blocks: the impact window of
   `block_impact`, from the time the faces are h apart to as long after the contact; the
   inviscid dam break: from the first row whose front is within h + a spacing of the far wall).

@@ -128,19 +128,22 @@ def test_energy_and_momentum_checks_see_a_rise_and_a_drift():
     d = {"time": t, "total_energy": 10 + 0.2 * t, "dissipated_energy": 0 * t,
          "viscous_work": 0 * t, "kinetic_energy": 10 + 0 * t, "volume": np.pi + 0 * t,
          "momentum_x": 4.0 + 0.0 * t, "momentum_y": 0.05 * t, "angular_momentum": 0 * t,
-         "surface_energy": 3.0 + 0.1 * (t > 0.65)}  # a jump of 1% of E_0 at t = 0.7
+         "surface_energy": 3.0 + 0 * t}
     checks = stability.energy_checks(scene, d)
     energy = {w.split(":")[0]: ok for w, _, _, ok in checks}
     assert energy == {"total energy E": False, "E + dissipated": False,  # +2% > 1%
                       "E + viscous work": True,  # reported, not judged
-                      "surface energy S": True}  # the surface measure's jumps: reported
-    assert checks[-1][1] == "1.000% at t = 0.7"
+                      "E + dissipated from row to row": True}  # the measure's jumps: reported
+    assert checks[-1][1].startswith("0.200% at t = ")  # E + D rises 0.02 a row
+    d["surface_energy"] = 3.0 + 0.1 * (t > 0.65)  # the surface measure jumps at t = 0.7
+    d["total_energy"] = 10 + 0.1 * (t > 0.65)
+    assert stability.energy_checks(scene, d)[-1][1] == "1.000% at t = 0.7 (S 3 -> 3.1)"
     d["total_energy"] = 10 - 0.2 * t
     d["dissipated_energy"] = 0.15 * t
     d["viscous_work"] = 0.35 * t  # E + W +1.5%: reported only
     energy = {w.split(":")[0]: ok for w, _, _, ok in stability.energy_checks(scene, d)}
     assert energy == {"total energy E": True, "E + dissipated": True, "E + viscous work": True,
-                      "surface energy S": True}
+                      "E + dissipated from row to row": True}
     d["dissipated_energy"] = 0.35 * t  # the dissipation 0.35 where E fell 0.2: +1.5%
     energy = {w.split(":")[0]: ok for w, _, _, ok in stability.energy_checks(scene, d)}
     assert not energy["E + dissipated"]
