@@ -319,7 +319,8 @@ def energy_checks(scene, d):
     pressure (docs/design-notes.md, "The viscous step's own loss"). With surface tension the
     largest change of E + D from one row to the next is reported too: the flow moves energy
     between K and S = sigma L smoothly, but L, measured through the free-surface particles,
-    jumps where their flags or normals change (design-notes.md, "The merge distance")."""
+    jumps where their flags or normals change and where two surfaces meet (design-notes.md,
+    "The merge distance")."""
     e, budget = d["total_energy"], d["total_energy"] + d["dissipated_energy"]
     e0 = e[0]
     volume = 100 * (d["volume"] / d["volume"][0] - 1)  # the masses are the measured volumes
@@ -632,7 +633,7 @@ CHECKS_TEXT = """\
   (design-notes.md, "The viscous step's own loss"). With surface tension the largest change
   of `E + D` from one row to the next is reported too: the flow trades `K` and `S` smoothly,
   but the surface's length, measured through its particles, jumps where their flags or normals
-  change (design-notes.md, "The merge distance"). An inviscid flow keeps `E` within 1% of
+  change and where two surfaces meet (design-notes.md, "The merge distance"). An inviscid flow keeps `E` within 1% of
   its value at the start of each stretch between impacts (the blocks: the impact window of
   `block_impact`, from the time the faces are h apart to as long after the contact; the
   inviscid dam break: from the first row whose front is within h + a spacing of the far wall).
