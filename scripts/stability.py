@@ -633,10 +633,11 @@ CHECKS_TEXT = """\
   (design-notes.md, "The viscous step's own loss"). With surface tension the largest change
   of `E + D` from one row to the next is reported too: the flow trades `K` and `S` smoothly,
   but the surface's length, measured through its particles, jumps where their flags or normals
-  change and where two surfaces meet (design-notes.md, "The merge distance"). An inviscid flow keeps `E` within 1% of
-  its value at the start of each stretch between impacts (the blocks: the impact window of
-  `block_impact`, from the time the faces are h apart to as long after the contact; the
-  inviscid dam break: from the first row whose front is within h + a spacing of the far wall).
+  change and where two surfaces meet (design-notes.md, "The merge distance"). An inviscid
+  flow keeps `E` within 1% of its value at the start of each stretch between impacts (the
+  blocks: the impact window of `block_impact`, from the time the faces are h apart to as long
+  after the contact; the inviscid dam break: from the first row whose front is within h + a
+  spacing of the far wall).
 - **blocks**: the share of the kinetic energy the impact takes, `1 - K(window end) / K_0`,
   against pressure-impulse theory `(8 w / (pi^3 l)) sum_{n odd} tanh(n pi l / w) / n^3`
   (0.2704 for square blocks, 0.1357 for l = 2 w) within 0.02.
