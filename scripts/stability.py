@@ -11,10 +11,16 @@ the steps and the wall time; the command and the machine) goes to docs/stability
 
     .venv/bin/python scripts/stability.py [--cases NAME ...] [--fast] [--output out/stability]
                                           [--report docs/stability.md] [--no-run] [--report-only]
+    .venv/bin/python scripts/stability.py --scene FILE [FILE ...] --output OUT [--ranks N]
 
 With --cases only those run; the report judges them with the other cases' runs already in
 the output folder. --no-run judges the runs there without running. Exit status 1 when a check
-fails (0 with --report-only, which still runs the cases).
+fails (0 with --report-only, which still runs the cases). With --scene the scenes of your own
+run instead (each into OUT/<its file name>) and take the checks every hard case takes: the run
+ends or the scene is refused up front by check and run alike, no NaN, no particle behind a wall,
+the volume within 2%, the momenta where nothing outside acts, the energy never above its first
+value (an inviscid scene's over the whole run: the script knows no impacts of yours); the
+report goes to OUT/stability.md.
 """
 import argparse
 import datetime
@@ -138,8 +144,13 @@ def _environment():
     return dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
 
 
-def _command(name, output, ranks, end_time=None, program=PROGRAM):
-    command = [program, "run", os.path.join(HARD, f"{name}.toml"), "--output", output, "--quiet"]
+def scene_path(name):
+    """The scene file of a hard case."""
+    return os.path.join(HARD, f"{name}.toml")
+
+
+def _command(path, output, ranks, end_time=None, program=PROGRAM):
+    command = [program, "run", path, "--output", output, "--quiet"]
     if end_time is not None:
         command += ["--end-time", repr(end_time)]
     if ranks > 1:
@@ -147,26 +158,28 @@ def _command(name, output, ranks, end_time=None, program=PROGRAM):
     return command
 
 
-def run_case(name, output, ranks, program=PROGRAM):
+def run_case(name, output, ranks, program=PROGRAM, scene_file=None):
     """`fpm-petsc check`, then the run, into a fresh `output` (an earlier run's files are
     removed first); a case with `first_step` (the rotating patches) also takes its first step
     alone (output/first_step). Writes output/stability_run.json: the statuses, stderr's last
-    lines, the wall time."""
+    lines, the wall time. `scene_file`: a scene of the user's own (`--scene`), judged by the
+    checks every case takes, instead of the hard case `name`."""
+    path = scene_file or scene_path(name)
     shutil.rmtree(output, ignore_errors=True)
     os.makedirs(output)
     env = _environment()
-    check = subprocess.run([program, "check", os.path.join(HARD, f"{name}.toml")], env=env,
-                           capture_output=True, text=True, check=False)
+    check = subprocess.run([program, "check", path], env=env, capture_output=True, text=True,
+                           check=False)
     print(f"running {name} on {ranks} ranks ...", flush=True)
     start = time.perf_counter()
-    run = subprocess.run(_command(name, output, ranks, program=program), env=env,
+    run = subprocess.run(_command(path, output, ranks, program=program), env=env,
                          capture_output=True, text=True, check=False)
     record = {"check_status": check.returncode, "check_error": _last_line(check.stderr),
               "status": run.returncode, "error": _last_line(run.stderr),
               "elapsed": time.perf_counter() - start,
-              "command": " ".join(_command(name, output, ranks)).replace(ROOT + os.sep, "")}
-    if CASES[name].first_step and run.returncode != 2:
-        first = subprocess.run(_command(name, os.path.join(output, "first_step"), ranks, 1e-3,
+              "command": " ".join(_command(path, output, ranks)).replace(ROOT + os.sep, "")}
+    if case_of(name, scene_file).first_step and run.returncode != 2:
+        first = subprocess.run(_command(path, os.path.join(output, "first_step"), ranks, 1e-3,
                                         program), env=env, capture_output=True, text=True,
                                check=False)
         record["first_step_status"] = first.returncode
@@ -185,9 +198,21 @@ def _last_line(text):
 
 # --- judging ---------------------------------------------------------------------------------
 
-def evaluate(name, directory):
-    """The case's results: the outcome and its checks (a list of (what, value, target, passed)),
-    the fallbacks, steps, smallest dt and wall time; a run that failed is one failed check."""
+def case_of(name, scene_file=None, impacts=None):
+    """What the script knows of a case: the hard case's own, or for a scene of the user's own
+    (`scene_file`) nothing beyond its scene and the impacts' time windows given ([(lo, hi), ...];
+    none: an inviscid scene keeps its energy over the whole run): the checks every case takes."""
+    if scene_file is None:
+        return CASES[name]
+    windows = [tuple(w) for w in impacts or []]
+    return Case(impacts=(lambda scene, d: windows) if windows else None)
+
+
+def evaluate(name, directory, scene_file=None, impacts=None):
+    """The case's results (the hard case `name`, or the user's `scene_file` with its `impacts`,
+    case_of): the outcome
+    and its checks (a list of (what, value, target, passed)), the fallbacks, steps, smallest dt
+    and wall time; a run that failed is one failed check."""
     with open(os.path.join(directory, RUN_RECORD)) as f:
         record = json.load(f)
     result = {"record": record, "checks": [], "fallbacks": None, "summary": None}
@@ -207,15 +232,15 @@ def evaluate(name, directory):
         return result
     with open(path) as f:
         summary = json.load(f)
-    scene = load(os.path.join(HARD, f"{name}.toml"))
+    case = case_of(name, scene_file, impacts)
+    scene = load(scene_file or scene_path(name))
     d = read_diagnostics(directory)
     result.update(summary=summary, outcome=summary["end"], diagnostics=d,
                   fallbacks=fallbacks(d, summary))
     snaps = [read_snapshot(p) for p in snapshot_paths(directory)]
-    result["checks"] = common_checks(name, scene, d, snaps, summary, record)
-    extra = CASES[name].checks
-    if extra is not None:
-        result["checks"] += extra(scene, d, snaps, summary, directory)
+    result["checks"] = common_checks(scene, d, snaps, summary, record, case.impacts)
+    if case.checks is not None:
+        result["checks"] += case.checks(scene, d, snaps, summary, directory)
     result["onset"] = onset(scene, d, snaps, summary, result["checks"])
     return result
 
@@ -227,7 +252,7 @@ def _pct(x, sign=True):
     return (text if sign else text.lstrip("+")) + "%"
 
 
-def common_checks(name, scene, d, snaps, summary, record):
+def common_checks(scene, d, snaps, summary, record, impacts=None):
     """The checks every case takes (item 3 of issue 10): the run ends, no NaN, no particle
     through a wall, the volume, the momenta where nothing outside acts, the energy."""
     checks = [("run ends", summary["end"], "completed", summary["end"] == "completed"
@@ -246,7 +271,7 @@ def common_checks(name, scene, d, snaps, summary, record):
                    abs(change[worst]) < VOLUME))
     if free_system(scene):
         checks += momentum_checks(scene, d, snaps)
-    checks += energy_checks(scene, d)
+    checks += energy_checks(scene, d, impacts)
     return checks
 
 
@@ -309,10 +334,11 @@ def momentum_checks(scene, d, snaps):
     ]
 
 
-def energy_checks(scene, d):
+def energy_checks(scene, d, impacts=None):
     """E = K + U + S never above E_0 by more than 1% of E_0; nor E + D (D the dissipation
     integral of 2 mu D : D), since viscosity and impacts only take energy away; an inviscid flow
-    keeps E within 1% of its value at the start of each stretch between impacts. E + W (W the
+    keeps E within 1% of its value at the start of each stretch between `impacts` (a function
+    of the scene and the rows: the impacts' time windows; None: no impact). E + W (W the
     kinetic energy the viscous steps took, viscous_work) is reported, not judged: the two
     measures of the viscous loss differ by 5-7% of E_0 in the hard cases, D 40% ahead of W in a
     merging collision, W ahead of D where the viscous normal stress works through the surface
@@ -342,7 +368,7 @@ def energy_checks(scene, d):
                        f"(S {d['surface_energy'][k]:.4g} -> {d['surface_energy'][k + 1]:.4g})",
                        "reported", True))
     if scene.fluid["viscosity"] == 0:
-        for lo, hi in stretches(scene, d):
+        for lo, hi in stretches(d, impacts(scene, d) if impacts else []):
             inside = (d["time"] >= lo) & (d["time"] <= hi)
             if inside.sum() < 2:
                 continue
@@ -357,10 +383,9 @@ def energy_checks(scene, d):
     return checks
 
 
-def stretches(scene, d):
-    """The time intervals between a case's impacts (the whole run without any)."""
-    impacts = CASES[scene.name].impacts
-    windows = impacts(scene, d) if impacts else []
+def stretches(d, windows):
+    """The time intervals between a case's impacts, windows [(lo, hi), ...] (the whole run
+    without any)."""
     edges, start = [], float(d["time"][0])
     for lo, hi in sorted(windows):
         edges.append((start, lo))
@@ -586,12 +611,23 @@ def report(results, args, command, started):
     """docs/stability.md: the summary table, a table per case, the command and the machine;
     the hand-written diagnosis of an earlier report is kept."""
     failed = [n for n, r in results.items() if not all(ok for *_, ok in r["checks"])]
-    lines = ["# Stability of the hard cases", "",
-             "Written by `scripts/stability.py` (`make stability`): every scene of `cases/hard/` "
-             "run on 2 ranks (Krylov pressure solver) and judged by the checks of issue 10. "
-             "Each case file says what makes it hard and what is checked. Command:", "",
+    if args.scene:
+        impacts = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in args.impact or []) or "none"
+        what = ["# Stability of your scenes", "",
+                f"Written by `scripts/stability.py --scene`: each scene run on {args.ranks} "
+                f"rank{'s' if args.ranks > 1 else ''} and judged by the checks every hard case "
+                "takes; an inviscid scene's energy is held to 1% between the impacts given "
+                f"with --impact (here: {impacts}). Command:"]
+    else:
+        what = ["# Stability of the hard cases", "",
+                "Written by `scripts/stability.py` (`make stability`): every scene of "
+                f"`cases/hard/` run on {args.ranks} ranks (Krylov pressure solver) and judged by "
+                "the checks of issue 10. Each case file says what makes it hard and what is "
+                "checked. Command:"]
+    lines = what + ["",
              f"    {command}", "", f"Run {started}; machine: {machine()}.", "",
-             f"{len(results) - len(failed)} of {len(results)} cases pass every check; failing: "
+             f"{len(results) - len(failed)} of {len(results)} {'scenes' if args.scene else 'cases'}"
+             " pass every check; failing: "
              f"{', '.join(failed) or 'none'}.", "", "## Summary", "",
              "| case | outcome | checks failed | steps | smallest dt | wall s |",
              "| --- | --- | --- | --- | --- | --- |"]
@@ -668,17 +704,42 @@ def _kept_diagnosis(path):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--output", default="out/stability")
-    parser.add_argument("--report", default=os.path.join(ROOT, "docs", "stability.md"))
+    parser.add_argument("--report", help="the report (docs/stability.md; with --scene, "
+                        "OUTPUT/stability.md)")
     parser.add_argument("--cases", nargs="+", choices=list(CASES))
     parser.add_argument("--fast", action="store_true", help="only the fast cases")
+    parser.add_argument("--scene", nargs="+", metavar="FILE",
+                       help="scenes of your own instead of the hard cases, judged by the checks "
+                       "every case takes; each runs into OUTPUT/<file name>")
+    parser.add_argument("--impact", nargs=2, type=float, action="append", metavar=("FROM", "TO"),
+                        help="with --scene: a time window in which an inviscid scene may lose "
+                        "energy (repeat for more)")
     parser.add_argument("--ranks", type=int, default=2)
     parser.add_argument("--no-run", action="store_true", help="judge the runs already in --output")
     parser.add_argument("--report-only", action="store_true", help="exit 0 even when a check fails")
     args = parser.parse_args(argv)
+    if args.scene and (args.cases or args.fast):
+        parser.error("--scene judges your scenes instead of the hard cases: not with --cases "
+                     "or --fast")
+    if args.impact and not args.scene:
+        parser.error("--impact goes with --scene (the hard cases know their impacts)")
+    if args.report is None:
+        args.report = os.path.join(args.output, "stability.md") if args.scene else \
+            os.path.join(ROOT, "docs", "stability.md")
     unlisted = sorted(set(f[:-5] for f in os.listdir(HARD) if f.endswith(".toml")) - set(CASES))
     if unlisted:
         parser.error(f"cases/hard/ has scenes the script does not know: {', '.join(unlisted)}")
-    if args.cases:  # the report keeps the other cases' runs already in --output, judged again
+    paths = {}  # the user's scenes by their file names
+    for path in args.scene or []:
+        name = os.path.splitext(os.path.basename(path))[0]
+        if name in paths:
+            parser.error(f"--scene: two scenes named {name} ({paths[name]}, {path})")
+        if not os.path.isfile(path):
+            parser.error(f"--scene: no such file: {path}")
+        paths[name] = os.path.abspath(path)
+    if args.scene:
+        names = list(paths)
+    elif args.cases:  # the report keeps the other cases' runs already in --output, judged again
         names = [n for n in CASES if n in args.cases or os.path.exists(
             os.path.join(args.output, n, RUN_RECORD))]
     else:
@@ -688,9 +749,9 @@ def main(argv=None):
     for name in names:
         directory = os.path.join(args.output, name)
         if not args.no_run and (not args.cases or name in args.cases):
-            run_case(name, directory, args.ranks)
+            run_case(name, directory, args.ranks, scene_file=paths.get(name))
         try:
-            results[name] = evaluate(name, directory)
+            results[name] = evaluate(name, directory, paths.get(name), args.impact)
         except (OSError, ValueError, KeyError) as error:  # a failed check, never a lost suite
             results[name] = {"record": {"elapsed": 0.0, "command": "-"}, "summary": None,
                              "outcome": f"not judged ({error})", "fallbacks": None,

@@ -31,14 +31,19 @@ HARD = os.path.join(os.path.dirname(__file__), "..", "cases", "hard")
 CASES = os.path.join(os.path.dirname(__file__), "..", "cases")
 
 
-def _scene(name, **replace):
-    """A case of cases/hard/ with some lines replaced (old text -> new text)."""
+def _scene_text(name, **replace):
+    """The scene file of a case of cases/hard/ with some lines replaced (old text -> new text)."""
     with open(os.path.join(HARD, f"{name}.toml")) as f:
         text = f.read()
     for old, new in replace.items():
         assert old in text, old
         text = text.replace(old, new)
-    return parse(text, f"{name}.toml")
+    return text
+
+
+def _scene(name, **replace):
+    """A case of cases/hard/ with some lines replaced, parsed."""
+    return parse(_scene_text(name, **replace), f"{name}.toml")
 
 
 def _rows(sim, steps=None, until=None):
@@ -122,6 +127,46 @@ def test_a_refusal_counts_only_when_check_and_run_agree(tmp_path):
     assert not stability.evaluate("dam_h20", str(tmp_path / "b"))["checks"][0][3]
 
 
+COARSE_BLOCKS = {  # the square blocks at spacing 0.1: h apart at t = 0.145, in contact at 0.25
+    "spacing = 0.05": "spacing = 0.1", "smoothing_length = 0.155": "smoothing_length = 0.31",
+    "min = [-1.15, -0.5]": "min = [-1.3, -0.5]", "max = [-0.15, 0.5]": "max = [-0.3, 0.5]",
+    "min = [0.15, -0.5]": "min = [0.3, -0.5]", "max = [1.15, 0.5]": "max = [1.3, 0.5]",
+    "max_dt = 2.5e-3": "max_dt = 5e-3"}
+
+
+@pytest.mark.serial  # runs mpirun
+def test_scenes_of_your_own_take_the_checks_every_case_takes(tmp_path):
+    """`stability.py --scene`: the user's files run on 2 ranks into OUT/<file name> and are
+    judged by the common checks, the report in OUT/stability.md. The coarse blocks in free
+    flight (to t = 0.1) keep everything, momenta included (no walls, no gravity); to t = 0.36
+    their impact takes a quarter of the energy, which an inviscid scene may lose only in the
+    windows given with --impact; h at 2 spacings is refused by check and run alike."""
+    files = {}
+    for name, replace in (("free", {"end_time = 0.5": "end_time = 0.1"}),
+                          ("impact", {"end_time = 0.5": "end_time = 0.36"}),
+                          ("thin", {"smoothing_length = 0.31": "smoothing_length = 0.2"})):
+        files[name] = str(tmp_path / f"{name}.toml")
+        with open(files[name], "w") as f:
+            f.write(_scene_text("blocks_square", **dict(COARSE_BLOCKS, **replace)))
+    out = str(tmp_path / "out")
+    assert stability.main(["--scene", *files.values(), "--output", out, "--ranks", "2"]) == 1
+    with open(os.path.join(out, "stability.md")) as f:
+        text = f.read()
+    assert "2 of 3 scenes pass every check; failing: impact." in text
+    assert "| impact | completed | inviscid: E kept for t in [0.005, 0.36] |" in text
+    assert text.count("| momentum change / P_ref |") == 2  # free and impact: a free system
+    assert "| thin | refused: fpm-petsc: " in text and "smoothing_length" in text
+    free = stability.evaluate("free", os.path.join(out, "free"), files["free"])
+    assert free["summary"]["ranks"] == 2 and all(ok for *_, ok in free["checks"])
+    impact = stability.evaluate("impact", os.path.join(out, "impact"), files["impact"],
+                                [(0.1, 0.3)])  # the stretches around the window given
+    kept = [w for w, *_ in impact["checks"] if w.startswith("inviscid")]
+    assert kept == ["inviscid: E kept for t in [0.005, 0.1]",
+                    "inviscid: E kept for t in [0.3, 0.36]"]
+    with pytest.raises(SystemExit):  # the hard cases know their impacts
+        stability.main(["--fast", "--impact", "0", "1", "--output", out])
+
+
 def test_energy_and_momentum_checks_see_a_rise_and_a_drift():
     scene = load(os.path.join(HARD, "collision_unequal.toml"))
     t = np.linspace(0.0, 1.0, 11)
@@ -175,11 +220,7 @@ def test_square_blocks_fly_freely_and_the_impact_only_takes_energy(comm):
     kinetic energy is kept exactly while their faces are more than h apart (t < 0.145), the
     impact (in contact at t = 0.25) takes some, never more than the theory's 0.270 + 0.02, and
     the energy never rises; the momentum stays zero."""
-    scene = _scene("blocks_square", **{
-        "spacing = 0.05": "spacing = 0.1", "smoothing_length = 0.155": "smoothing_length = 0.31",
-        "min = [-1.15, -0.5]": "min = [-1.3, -0.5]", "max = [-0.15, 0.5]": "max = [-0.3, 0.5]",
-        "min = [0.15, -0.5]": "min = [0.3, -0.5]", "max = [1.15, 0.5]": "max = [1.3, 0.5]",
-        "max_dt = 2.5e-3": "max_dt = 5e-3"})
+    scene = _scene("blocks_square", **COARSE_BLOCKS)
     d = _rows(Simulation(comm, scene, quiet=True), until=0.36)
     k = d["kinetic_energy"]
     free = d["time"] < 0.14
