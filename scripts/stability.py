@@ -205,14 +205,13 @@ def case_of(name, scene_file=None, impacts=None):
     if scene_file is None:
         return CASES[name]
     windows = [tuple(w) for w in impacts or []]
-    return Case(impacts=(lambda scene, d: windows) if windows else None)
+    return Case(impacts=lambda scene, d: windows)
 
 
 def evaluate(name, directory, scene_file=None, impacts=None):
     """The case's results (the hard case `name`, or the user's `scene_file` with its `impacts`,
-    case_of): the outcome
-    and its checks (a list of (what, value, target, passed)), the fallbacks, steps, smallest dt
-    and wall time; a run that failed is one failed check."""
+    case_of): the outcome and its checks (a list of (what, value, target, passed)), the
+    fallbacks, steps, smallest dt and wall time; a run that failed is one failed check."""
     with open(os.path.join(directory, RUN_RECORD)) as f:
         record = json.load(f)
     result = {"record": record, "checks": [], "fallbacks": None, "summary": None}
@@ -709,8 +708,8 @@ def main(argv=None):
     parser.add_argument("--cases", nargs="+", choices=list(CASES))
     parser.add_argument("--fast", action="store_true", help="only the fast cases")
     parser.add_argument("--scene", nargs="+", metavar="FILE",
-                       help="scenes of your own instead of the hard cases, judged by the checks "
-                       "every case takes; each runs into OUTPUT/<file name>")
+                        help="scenes of your own instead of the hard cases, judged by the checks "
+                        "every case takes; each runs into OUTPUT/<file name>")
     parser.add_argument("--impact", nargs=2, type=float, action="append", metavar=("FROM", "TO"),
                         help="with --scene: a time window in which an inviscid scene may lose "
                         "energy (repeat for more)")
